@@ -30,7 +30,7 @@ import warnings
 import numpy as np
 
 from ufmd.arx import ModelWarning
-from ufmd.bus import BusConfig
+from ufmd.bus_config import BusConfig
 from ufmd.config import Config, DaemonConfig, LoopConfig
 from ufmd.daemon import build_system, close_session, open_bus
 from ufmd.loop import RealClock

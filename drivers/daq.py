@@ -33,7 +33,7 @@ from drivers.facts import (
 from drivers.messages import SEQ_MODULUS, Command, Hello, HelloReply, Message, ReadRequest, SampleReply, Safe
 from drivers.scaling import Scaling
 from drivers.unwrap import Unwrapper
-from ufmd.config import ConfigError
+from ufmd.typed import ConfigError
 from ufmd.hal import (
     STATUS_ACCEL_SATURATED,
     STATUS_DEVICE_SAFE,

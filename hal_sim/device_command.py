@@ -28,9 +28,7 @@ _CHECK_S = 0.2
 
 def register(subparsers: Any) -> None:
     """Add `sim-device` to the `ufmd` command line."""
-    parser = subparsers.add_parser(
-        "sim-device", help="run an emulated DAQ board standalone (serial pty or CAN node)"
-    )
+    parser = subparsers.add_parser("sim-device", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     links = parser.add_subparsers(dest="link", required=True)
     serial = links.add_parser("serial", help="a serial DAQ board on a pseudo-terminal")
     serial.add_argument(
@@ -52,7 +50,7 @@ def register(subparsers: Any) -> None:
 
 def _device_config(args: argparse.Namespace) -> Any:
     from hal_sim.daq_device import DeviceConfig
-    from ufmd.config import ConfigError, build
+    from ufmd.typed import ConfigError, build
 
     config = DeviceConfig()
     if args.config is not None:

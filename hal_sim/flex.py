@@ -22,7 +22,6 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-import scipy.linalg
 
 
 @dataclass(frozen=True)
@@ -55,6 +54,8 @@ class FlexCoefficients(NamedTuple):
 
 
 def flex_coefficients(config: FlexConfig, ts_s: float) -> FlexCoefficients:
+    import scipy.linalg  # here, not at the top: start-up work, kept out of every importer's path
+
     omega = 2.0 * math.pi * config.natural_frequency_hz
     zeta = config.damping_ratio
     aug = np.zeros((3, 3))

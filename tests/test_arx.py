@@ -104,14 +104,17 @@ def test_unknown_preset_or_missing_file():
         load_model("paper-nope")
 
 
-def test_zoh_resampling_matches_the_plant_seen_at_the_new_rate():
+THIRD_ORDER = ArxModel(a=tuple(np.poly([0.95, 0.8, 0.6])[1:]), b=(0.001, 0.0005), ts_s=0.01)  # nb < na
+
+
+@pytest.mark.parametrize("m", [PAPER_FPA2, THIRD_ORDER], ids=["paper-fpa2", "arx(3,2)"])
+def test_zoh_resampling_matches_the_plant_seen_at_the_new_rate(m):
     """Resampling 10 ms → 5 ms → 10 ms returns the model; and a step response sampled at 5 ms
     agrees with the 10 ms one at the common instants."""
-    m = PAPER_FPA2
     half = m.resampled(0.005)
     back = half.resampled(0.01)
     np.testing.assert_allclose(back.a, m.a, atol=1e-9)
-    np.testing.assert_allclose(back.b, m.b, atol=1e-9)
+    np.testing.assert_allclose(back.b, m.b + (0.0,) * (back.nb - m.nb), atol=1e-9)  # resampled: nb = na
     y10 = m.simulate(np.ones(100))
     y5 = half.simulate(np.ones(200))
     np.testing.assert_allclose(y5[::2], y10, rtol=1e-6, atol=1e-9)

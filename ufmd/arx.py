@@ -18,8 +18,6 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-import scipy.linalg
-import scipy.signal
 
 
 class ModelError(ValueError):
@@ -98,6 +96,8 @@ class ArxModel:
 
     def simulate(self, u: np.ndarray) -> np.ndarray:
         """Free-run output from rest (noise-free): what the plant does with input `u`."""
+        import scipy.signal  # here, not at the top: the daemon loads models but never simulates them
+
         return scipy.signal.lfilter(self.numerator, self.denominator, np.asarray(u, dtype=float))
 
     def predict(self, u: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -168,17 +168,16 @@ class ArxModel:
                 f"ARX({self.na},{self.nb}) has poles at z = 0 (nb > na) and no continuous-time "
                 "equivalent: identify it at the loop's period instead"
             )
+        import scipy.linalg  # here, not at the top: only a run at another period pays for it
+
         n = self.na
-        num_z = np.zeros(n + 1)
-        num_z[1 : 1 + self.nb] = self.b
-        with warnings.catch_warnings():
-            # num_z leads with 0 (one sample of ZOH delay, D = 0) by design; scipy warns of it.
-            warnings.simplefilter("ignore", scipy.signal.BadCoefficients)
-            a_mat, b_mat, c_mat, d_mat = scipy.signal.tf2ss(num_z, self.denominator)
-        phi = np.zeros((n + 1, n + 1))
-        phi[:n, :n] = a_mat
-        phi[:n, n:] = b_mat
+        phi = np.zeros((n + 1, n + 1))  # the ZOH-augmented state transition of the companion form
+        phi[0, :n] = -np.asarray(self.a)
+        phi[1:n, : n - 1] = np.eye(n - 1)
+        phi[0, n] = 1.0
         phi[n, n] = 1.0
+        c_row = np.zeros(n)
+        c_row[: self.nb] = self.b
         log_phi = scipy.linalg.logm(phi)
         if np.max(np.abs(np.imag(log_phi))) > 1e-9 or not np.all(np.isfinite(log_phi)):
             raise ModelError(
@@ -186,10 +185,7 @@ class ArxModel:
                 "equivalent, so ZOH resampling is undefined for this model"
             )
         phi_new = scipy.linalg.expm(np.real(log_phi) * (ts_s / self.ts_s))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", scipy.signal.BadCoefficients)
-            num_new, den_new = scipy.signal.ss2tf(phi_new[:n, :n], phi_new[:n, n:], c_mat, d_mat)
-        num_new = np.ravel(num_new)
+        den_new, num_new = _transfer_function(phi_new[:n, :n], phi_new[:n, n], c_row)
         return ArxModel(
             a=tuple(den_new[1:] / den_new[0]),
             b=tuple(num_new[1:] / den_new[0]),
@@ -254,6 +250,15 @@ class ArxModel:
         except tomllib.TOMLDecodeError as exc:
             raise ModelError(f"{where}: not valid TOML: {exc}") from None
         return cls.from_mapping(data, where)
+
+
+def _transfer_function(a_mat: np.ndarray, b_col: np.ndarray, c_row: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Denominator and numerator (in q^-1, the numerator leading with its ZOH zero) of the
+    single-input single-output system x+ = A x + b u, y = c x: det(zI - A) and
+    det(zI - A + b c) - det(zI - A), as scipy.signal.ss2tf computes them."""
+    den = np.poly(a_mat)
+    num = np.poly(a_mat - np.outer(b_col, c_row)) - den
+    return den, num
 
 
 def regressors(u: np.ndarray, y: np.ndarray, na: int, nb: int, nk: int) -> np.ndarray:

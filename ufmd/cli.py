@@ -1,4 +1,10 @@
-"""`ufmd ...`: the command line. Each sub-command parses its options and hands over."""
+"""`ufmd ...`: the command line. Each sub-command parses its options and hands over.
+
+`run`, `check-config` and `model` live here; every other sub-command lives in a module of its
+own that is imported only when that sub-command is chosen (as git dispatches to its commands),
+so that the daemon and the client commands never load the offline tools (numba, matplotlib,
+scipy.signal and scipy.stats) nor each other's machinery.
+"""
 
 from __future__ import annotations
 
@@ -9,10 +15,9 @@ import sys
 import warnings
 from pathlib import Path
 
-from hal_sim import device_command
-from ufmd import client_commands
-from ufmd.ident import command as ident_command
-from ufmd.tune import command as tune_command
+import importlib
+from dataclasses import dataclass
+
 from ufmd import config as config_mod
 from ufmd.arx import ModelError, load_model
 from ufmd.config import Config, ConfigError
@@ -22,8 +27,29 @@ from ufmd.pid import PidGains
 EXIT_USAGE = 2
 
 
+@dataclass(frozen=True)
+class Subcommand:
+    module: str  # its `register(subparsers)` adds the parsers of every sub-command it serves
+    help: str
+
+
+#: The sub-commands of other modules: the one line `ufmd --help` shows for each, and where it lives.
+SUBCOMMANDS: dict[str, Subcommand] = {
+    "gains": Subcommand("ufmd.client_commands", "get or set the active PID gains"),
+    "status": Subcommand("ufmd.client_commands", "the daemon's state and statistics"),
+    "cmd": Subcommand("ufmd.client_commands", "send a command to the daemon (arm, start, reset, ...)"),
+    "watch": Subcommand("ufmd.client_commands", "a live view of the telemetry"),
+    "identify": Subcommand(
+        "ufmd.ident.command", "identify ARX models (orders 2-10) by least squares, Cuckoo Search and Flower Pollination"
+    ),
+    "tune": Subcommand("ufmd.tune.command", "tune PID gains on an ARX model (FPA or CSA) against heuristic gains"),
+    "sim-device": Subcommand("hal_sim.device_command", "run an emulated DAQ board standalone (serial pty or CAN node)"),
+}
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = _parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = _parser(_chosen(argv))
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     warnings.simplefilter("default")
@@ -42,9 +68,18 @@ def _log_warning(message: Warning | str, category: type[Warning], *_: object, **
     logging.getLogger("ufmd").warning("%s", message)
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="ufmd", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+def _chosen(argv: list[str]) -> str | None:
+    """The sub-command named on the command line (its first word that is not an option)."""
+    return next((word for word in argv if not word.startswith("-")), None)
+
+
+def _parser(chosen: str | None = None) -> argparse.ArgumentParser:
+    """The parser, with the full parsers of `chosen`'s module and one-line entries for the rest."""
+    parser = argparse.ArgumentParser(
+        prog="ufmd", description="ufmd: the control daemon of the underwater flexible manipulator rig, "
+        "its clients, and the identification and tuning tools."
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     run = sub.add_parser("run", help="run the control daemon")
     run.add_argument("--config", type=Path, help="TOML configuration file (default: built-in defaults)")
@@ -69,10 +104,11 @@ def _parser() -> argparse.ArgumentParser:
     model.add_argument("model", help="preset (paper-fpa2) or path to a model TOML file")
     model.set_defaults(handler=_cmd_model)
 
-    client_commands.register(sub)
-    ident_command.register(sub)
-    tune_command.register(sub)
-    device_command.register(sub)
+    if chosen in SUBCOMMANDS:
+        importlib.import_module(SUBCOMMANDS[chosen].module).register(sub)
+    for name, entry in SUBCOMMANDS.items():
+        if name not in sub.choices:
+            sub.add_parser(name, help=entry.help)  # replaced by the real parser when chosen
     return parser
 
 

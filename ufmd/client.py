@@ -13,7 +13,8 @@ from typing import Any
 import zenoh
 
 from ufmd import messages
-from ufmd.bus import DEFAULT_ENDPOINT, Keys, session_config
+from ufmd.bus import session_config
+from ufmd.bus_config import DEFAULT_ENDPOINT, Keys
 from ufmd.pid import PidGains
 
 

@@ -10,7 +10,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from ufmd.bus import DEFAULT_ENDPOINT
+from ufmd.bus_config import DEFAULT_ENDPOINT
 from ufmd.client import Client, ClientError
 from ufmd.messages import COMMANDS, REFERENCE_FIELDS
 from ufmd.pid import PidGains
@@ -29,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     common.add_argument("--timeout", type=float, default=3.0, metavar="S", help="how long to wait for an answer")
     common.add_argument("--json", action="store_true", help="print the daemon's answer as JSON")
 
-    gains = sub.add_parser("gains", help="get or set the active PID gains")
+    gains = sub.add_parser("gains")
     gains_sub = gains.add_subparsers(dest="gains_command", required=True)
     gains_sub.add_parser("get", parents=[common], help="the active gains").set_defaults(handler=_gains_get)
     set_parser = gains_sub.add_parser("set", parents=[common], help="ask the daemon to use new gains")
@@ -39,16 +39,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     set_parser.add_argument("--from", dest="from_file", type=Path, help="a TOML or JSON file with kp, ki, kd")
     set_parser.set_defaults(handler=_gains_set)
 
-    sub.add_parser("status", parents=[common], help="the daemon's state and statistics").set_defaults(handler=_status)
+    sub.add_parser("status", parents=[common]).set_defaults(handler=_status)
 
-    cmd = sub.add_parser("cmd", parents=[common], help="send a command: " + ", ".join(COMMANDS))
+    cmd = sub.add_parser("cmd", parents=[common], description="Commands: " + ", ".join(COMMANDS) + ".")
     cmd.add_argument("name", choices=COMMANDS)
     for name in sorted(REFERENCE_FIELDS):
         cmd.add_argument(f"--{name.replace('_', '-')}", dest=name, type=str if name == "kind" else float,
                          help="for 'reference'")
     cmd.set_defaults(handler=_cmd)
 
-    watch = sub.add_parser("watch", parents=[common], help="a live view of the telemetry")
+    watch = sub.add_parser("watch", parents=[common])
     watch.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     watch.add_argument("--interval", type=float, default=0.5, metavar="S", help="refresh period")
     watch.set_defaults(handler=_watch)

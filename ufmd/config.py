@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Mapping
 
-from ufmd.bus import BusConfig
+from ufmd.bus_config import BusConfig
 from ufmd.typed import ConfigError, build
 
 from ufmd.pid import PAPER_FPA_GAINS, GainBounds, PidConfig, PidGains

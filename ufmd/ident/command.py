@@ -26,7 +26,6 @@ EXIT_USAGE = 2
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "identify",
-        help="identify ARX models (orders 2-10) by least squares, Cuckoo Search and Flower Pollination",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

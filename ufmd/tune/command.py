@@ -18,7 +18,7 @@ from ufmd.tune.tuner import DEFAULT_TUNING_BOUNDS, METHODS, TuneSettings, tune
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("tune", help="tune PID gains on an ARX model (FPA or CSA) against heuristic gains")
+    p = sub.add_parser("tune", description=__doc__)
     p.add_argument("--model", default="paper-fpa2", help="a model file or a preset (default paper-fpa2)")
     p.add_argument("--method", choices=METHODS, default="fpa")
     p.add_argument("--out", type=Path, required=True, help="folder for gains.toml, summary.md/.json and figures")
@@ -88,7 +88,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _push(args: argparse.Namespace, gains: PidGains) -> int:
-    from ufmd.bus import DEFAULT_ENDPOINT
+    from ufmd.bus_config import DEFAULT_ENDPOINT
     from ufmd.client import Client, ClientError
 
     try:

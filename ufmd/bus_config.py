@@ -1,0 +1,67 @@
+"""The Zenoh interface's configuration and key expressions: what the daemon, its bus and its
+clients agree on, with no Zenoh in it (a module that only needs the names imports this one)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    enabled: bool = True
+    rig_id: str = "rig1"
+    prefix: str = ""  # default: ufm/<rig_id>
+    listen: tuple[str, ...] = (DEFAULT_ENDPOINT,)
+    zenoh_config: str = ""  # a Zenoh JSON5 file (TLS, access control); its endpoints replace `listen`
+    telemetry_batch: int = 10  # samples per telemetry message
+    status_interval_s: float = 1.0
+    max_payload_bytes: int = 4096
+    requests_per_cycle: int = 16  # the most requests handled in one cycle's slack
+    queue_depth: int = 256  # per queryable; beyond it the oldest requests are dropped
+
+    def __post_init__(self) -> None:
+        if not self.rig_id or "/" in self.rig_id or any(c in self.rig_id for c in "*$?#"):
+            raise ValueError(f"rig_id = {self.rig_id!r}: expected a non-empty name without / * $ ? #")
+        for name in ("telemetry_batch", "max_payload_bytes", "requests_per_cycle", "queue_depth"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} = {getattr(self, name)!r}: expected >= 1")
+        if not self.status_interval_s > 0:
+            raise ValueError(f"status_interval_s = {self.status_interval_s!r}: expected > 0")
+
+    @property
+    def key_prefix(self) -> str:
+        return self.prefix or f"ufm/{self.rig_id}"
+
+
+@dataclass(frozen=True)
+class Keys:
+    prefix: str
+
+    @property
+    def telemetry(self) -> str:
+        return f"{self.prefix}/telemetry"
+
+    @property
+    def status(self) -> str:
+        return f"{self.prefix}/status"
+
+    @property
+    def gains(self) -> str:
+        return f"{self.prefix}/gains"
+
+    @property
+    def gains_set(self) -> str:
+        return f"{self.prefix}/gains/set"
+
+    @property
+    def commands(self) -> str:
+        return f"{self.prefix}/cmd/*"
+
+    def command(self, name: str) -> str:
+        return f"{self.prefix}/cmd/{name}"
+
+    @property
+    def alive(self) -> str:
+        return f"{self.prefix}/alive"
