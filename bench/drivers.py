@@ -167,7 +167,7 @@ def run_at_rate(link: str, rate_hz: float, seconds: float) -> RateResult:
             + "\n".join(lines) + "\n",
             f"<bench {link} {rate_hz:g} Hz>",
         )
-        system = build_system(config, virtual_time=False, duration_s=seconds)
+        system = build_system(config, virtual_time=False)
         loop = system.loop
         system.hal.open()
         try:

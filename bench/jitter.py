@@ -59,7 +59,7 @@ def ufmd_loop(period_s: float, seconds: float, rt_config: RtConfig) -> UfmdRun:
     """The daemon's loop on the simulated rig, in a ControlThread with the daemon's set-up."""
     cycles = round(seconds / period_s)
     config = dataclasses.replace(Config(), loop=dataclasses.replace(LoopConfig(), period_s=period_s), rt=rt_config)
-    system = build_system(config, virtual_time=False, duration_s=seconds)
+    system = build_system(config, virtual_time=False)
     loop = system.loop
     loop.stats = LoopStats(window=cycles)
     system.hal.open()

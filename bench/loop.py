@@ -33,7 +33,7 @@ def system_at(period_s: float, cycles: int):
         loop=dataclasses.replace(LoopConfig(), period_s=period_s),
         reference=ReferenceConfig(kind="square", amplitude_rad=0.3, period_s=14.0),
     )
-    system = build_system(config, virtual_time=True, duration_s=cycles * period_s)
+    system = build_system(config, virtual_time=True)
     system.hal.open()
     system.loop.arm_and_start()
     return system

@@ -39,7 +39,7 @@ def scalar_cost(scenario: Scenario, objective: Objective):
         ys, us, faulted = [], [], []
         for kp, ki, kd in population:
             config = dataclasses.replace(Config(), gains=PidGains(kp, ki, kd), backend_tables={"sim": {"accel_noise_mps2": 0.0}})
-            system = build_system(config, virtual_time=True, duration_s=scenario.duration_s)
+            system = build_system(config, virtual_time=True)
             system.hal.open()
             loop = system.loop
             loop.arm_and_start()

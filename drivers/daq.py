@@ -119,7 +119,7 @@ class DaqConfig:
     def info(self, name: str) -> HalInfo:
         return HalInfo.symmetric(
             name, self.encoder_counts_per_rev, self.hub_angle_range_rad, self.accel_range_mps2,
-            self.dac_range_volts, self.dac_bits,
+            self.dac_range_volts, self.dac_bits, self.watchdog_s,
         )
 
 

@@ -17,9 +17,13 @@ class DeviceMismatch(HalError):
 class WatchdogTripped(HalTimeout):
     """The device's own watchdog made its output safe: output frames came too late."""
 
+    transient = False  # the device stopped obeying the host: not one lost sample
+
 
 class BusError(HalError):
     """The CAN controller reports errors on the bus (error frames, failed transmissions)."""
+
+    transient = True  # a damaged frame on the bus; persistent errors exhaust the miss budget
 
 
 class BusOff(HalDisconnected):

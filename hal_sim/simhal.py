@@ -2,7 +2,11 @@
 
 The plant advances one model sample per `read()` when no time source is given (tests stepping
 the loop by hand), or to the time source's present when one is (the loop's real or virtual
-clock), so a late or skipped cycle lets the plant run on as the real arm would. The model must
+clock), so a late or skipped cycle lets the plant run on as the real arm would.
+
+The study's disturbance belongs to its experiment: it acts while the motor is driven, on a clock
+that starts at the first write after the output was safe (the start of a run), so that 17 s into
+each run it steps in as in the study, and a rig left IDLE for hours stays where it is. The model must
 run at its own period: a model identified at another Ts is resampled by zero-order hold, or
 refused, never run at the wrong rate.
 """
@@ -118,6 +122,7 @@ class SimHal(Hal):
         self._t0_s = 0.0
         self._accel = 0.0
         self._stuck_count = 0
+        self._run_start_k = 0  # the model sample of the first write since the output was safe
         self.applied_volts = self.info.safe_volts  # what the motor sees (after the DAC)
         self.output_is_safe = True
         self.writes = 0
@@ -138,7 +143,7 @@ class SimHal(Hal):
             raise HalTimeout("sim: no sample within the read deadline (injected)")
         self._advance()
         t_s = self._k * self.model.ts_s
-        theta = self._plant.y + self.config.disturbance.output_rad(t_s)
+        theta = self._plant.y + self._disturbance(self.config.disturbance.output_rad)
         if self.config.angle_noise_rad:
             theta += self.config.angle_noise_rad * float(self._rng.standard_normal())
         if faults.encoder_stuck:
@@ -168,6 +173,8 @@ class SimHal(Hal):
         step = self.info.dac_resolution_volts
         code = min(round((volts - lo) / step), self._max_code)  # a bipolar DAC's top code is hi - step
         self.applied_volts = lo + code * step
+        if self.output_is_safe:
+            self._run_start_k = self._k
         self.output_is_safe = False
         self.writes += 1
 
@@ -192,13 +199,18 @@ class SimHal(Hal):
         self._started_reads = True
         if target - self._k > MAX_CATCH_UP_SAMPLES:
             self._k = target - MAX_CATCH_UP_SAMPLES
-        ts = self.model.ts_s
-        disturbance = self.config.disturbance
+        input_volts = self.config.disturbance.input_volts
         while self._k < target:
-            u = self.applied_volts + disturbance.input_volts(self._k * ts)
+            u = self.applied_volts + self._disturbance(input_volts)
             theta = self._plant.step(u)
             self._accel = self._flex.step(theta)
             self._k += 1
+
+    def _disturbance(self, part: Callable[[float], float]) -> float:
+        """The disturbance's input or output part now: none while the output is safe."""
+        if self.output_is_safe:
+            return 0.0
+        return part((self._k - self._run_start_k) * self.model.ts_s)
 
     @property
     def hub_angle_rad(self) -> float:

@@ -77,7 +77,7 @@ def running_daemon(
     state = state_dir or (tmp_path / "state")
     listen = [] if endpoint else ["--listen", endpoint := f"tcp/127.0.0.1:{free_port()}"]
     daemon = DaemonProcess(
-        ["--sim", *listen, "--state-dir", str(state), *extra],
+        ["--sim", "--autostart", *listen, "--state-dir", str(state), *extra],
         endpoint, tmp_path / f"daemon-{time.monotonic_ns()}.log",
     )
     try:

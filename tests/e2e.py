@@ -39,10 +39,14 @@ def printed_segments(output: str) -> list[PrintedSegment]:
     return rows
 
 
+#: Tests' daemons start at once and keep no state (no last end to consult, nothing written).
+TEST_DAEMON = ["[daemon]", "autostart = true", 'state_dir = ""', ""]
+
+
 def daemon_toml(backend: str, table: dict[str, object]) -> str:
     """A configuration for `backend`, its table given, everything else the defaults (which are
-    the simulated rig's too: the same model, gains and reference)."""
-    lines = ["[hal]", f'backend = "{backend}"', "", f"[{backend}]"]
+    the simulated rig's too: the same model, gains and reference) but `TEST_DAEMON`."""
+    lines = [*TEST_DAEMON, "[hal]", f'backend = "{backend}"', "", f"[{backend}]"]
     for key, value in table.items():
         lines.append(f"{key} = {_toml_value(value)}")
     return "\n".join(lines) + "\n"

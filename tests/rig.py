@@ -14,7 +14,7 @@ def sim_system(running: bool = True, **sections) -> System:
 
     `sections` replace parts of the default configuration, e.g. safety=SafetyConfig(...).
     """
-    system = build_system(dataclasses.replace(Config(), **sections), virtual_time=True, duration_s=30.0)
+    system = build_system(dataclasses.replace(Config(), **sections), virtual_time=True)
     system.hal.open()
     if running:
         system.loop.arm_and_start()

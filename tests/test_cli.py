@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from daemon_process import free_port
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -40,10 +42,18 @@ def test_virtual_time_run_prints_the_summary_and_heuristic_gains_overshoot_more(
 
 def test_a_fault_exits_non_zero_with_the_reason(tmp_path):
     cfg = tmp_path / "tight.toml"
-    cfg.write_text("[safety]\nhub_angle_max_rad = 0.2\n")
+    cfg.write_text("[safety]\nhub_angle_max_rad = 0.33\nreference_margin_rad = 0.0\n")  # the first overshoot leaves it
     result = ufmd("run", "--config", str(cfg), "--duration", "5", "--virtual-time")
     assert result.returncode == 1
-    assert "FAULT: hub angle" in result.stdout and "outside [-1.5, 0.2] rad" in result.stdout
+    assert "FAULT: hub angle" in result.stdout and "outside [-1.5, 0.33] rad" in result.stdout
+
+
+def test_a_reference_beyond_the_safety_limits_is_refused_at_load(tmp_path):
+    cfg = tmp_path / "far.toml"
+    cfg.write_text('[reference]\nkind = "step"\namplitude_rad = 5.0\n')
+    result = ufmd("check-config", str(cfg))
+    assert result.returncode == 2
+    assert "[reference] reference step spans [0, 5] rad, outside [-1.3, 1.3] rad" in result.stderr
 
 
 def test_check_config_accepts_the_example_and_rejects_a_bad_file(tmp_path):
@@ -85,9 +95,10 @@ def read_until(proc: subprocess.Popen, pattern: str, deadline_s: float) -> str:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_real_time_run_prints_status_and_stops_safe_on_a_signal(sig):
+def test_real_time_run_prints_status_and_stops_safe_on_a_signal(sig, tmp_path):
     proc = subprocess.Popen(
-        [sys.executable, "-m", "ufmd", "run", "--sim"],
+        [sys.executable, "-m", "ufmd", "run", "--sim", "--autostart", "--state-dir", str(tmp_path),
+         "--listen", f"tcp/127.0.0.1:{free_port()}"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -105,7 +116,7 @@ def test_real_time_run_prints_status_and_stops_safe_on_a_signal(sig):
             proc.communicate()
     assert proc.returncode == 0, err
     assert "loop:" in out and "FAULT" not in out
-    assert "ufmd: stopped, output safe (0 V)" in out
+    assert "ufmd: stopped, output safe (0 V, confirmed by the sim device)" in out
     assert re.search(r"t=\s+\d+\.\d+ s RUNNING\s+r=[+-]\d\.\d{3} y=[+-]\d\.\d{4} rad u=\s*[+-]\d+\.\d{3} V", seen)
 
 

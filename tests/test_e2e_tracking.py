@@ -83,7 +83,7 @@ def test_the_daemon_on_the_can_node_tracks_like_the_simulated_rig(simulated_rig)
 
 def _trajectory(config: Config, cycles: int) -> dict[str, np.ndarray]:
     """The daemon's loop, as `ufmd run --virtual-time` composes it, for `cycles` cycles."""
-    system = build_system(config, virtual_time=True, duration_s=cycles * config.loop.period_s)
+    system = build_system(config, virtual_time=True)
     loop = system.loop
     system.hal.open()
     try:

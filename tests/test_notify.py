@@ -17,6 +17,7 @@ from typing import Callable, Iterator
 
 import pytest
 
+from daemon_process import free_port
 from ufmd.config import Config
 from ufmd.daemon import build_system
 from ufmd.inbox import Arm, Start
@@ -147,11 +148,12 @@ def test_watchdog_stops_while_the_loop_is_stalled_and_resumes_after(notify_socke
     assert all("WATCHDOG" not in m and "stalled at cycle" in m["STATUS"] for m in stalled), stalled
 
 
-def test_daemon_is_ready_after_start_feeds_the_watchdog_and_says_stopping_on_sigterm(notify_socket):
+def test_daemon_is_ready_after_start_feeds_the_watchdog_and_says_stopping_on_sigterm(notify_socket, tmp_path):
     env = {**os.environ, "NOTIFY_SOCKET": notify_socket.name, "WATCHDOG_USEC": "200000", "PYTHONUNBUFFERED": "1"}
     env.pop("WATCHDOG_PID", None)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "ufmd", "run", "--sim"],
+        [sys.executable, "-m", "ufmd", "run", "--sim", "--autostart", "--state-dir", str(tmp_path),
+         "--listen", f"tcp/127.0.0.1:{free_port()}"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO, env=env,
     )
     try:
@@ -168,4 +170,4 @@ def test_daemon_is_ready_after_start_feeds_the_watchdog_and_says_stopping_on_sig
     assert "cycles" in fed[-1]["STATUS"] and "overruns" in fed[-1]["STATUS"]
     assert stopping[-1]["STATUS"] == "stopping, output safe"
     assert proc.returncode == 0, err
-    assert "real time: " in err and "ufmd: stopped, output safe (0 V)" in out
+    assert "real time: " in err and "ufmd: stopped, output safe (0 V, confirmed by the sim device)" in out

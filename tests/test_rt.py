@@ -165,7 +165,7 @@ def test_everything_refused_still_runs_the_loop(monkeypatch):
 
     monkeypatch.setattr(rt.os, "sched_setscheduler", refuse)
     monkeypatch.setattr(rt.os, "sched_setaffinity", refuse)
-    system = build_system(Config(), virtual_time=True, duration_s=1.0)
+    system = build_system(Config(), virtual_time=True)
     system.hal.open()
     loop = system.loop
     for command in (Arm(), Start()):
@@ -232,7 +232,7 @@ def test_slack_collector_follows_the_thresholds():
 
 
 def test_the_loop_calls_in_slack_once_per_cycle():
-    system = build_system(Config(), virtual_time=True, duration_s=1.0)
+    system = build_system(Config(), virtual_time=True)
     system.hal.open()
     calls: list[int] = []
     system.loop.run(VirtualClock(), lambda: False, max_cycles=25, in_slack=lambda: calls.append(system.loop.stats.cycles))

@@ -1,18 +1,19 @@
-"""The Zenoh adapter: gains and commands in, telemetry and status out.
+"""The Zenoh adapter, in the bus process: gains and commands in, telemetry and status out.
 
-Isolation from the loop: every queryable uses a `RingChannel`, so Zenoh's threads only enqueue
-(a flood drops the oldest requests instead of blocking Zenoh or us), and no Python callback ever
-runs on a Zenoh thread. The control thread itself drains the channels with `try_recv()` in its
-slack, after the cycle's write (`Bus.poll`, installed as the loop's slack task), with a budget
-of requests per cycle. Requests become inbox commands applied at that same cycle boundary, so a
-gain change takes effect at the start of the next cycle and its reply names that cycle.
+It runs in a process of its own (ufmd.bus_link says why), single-threaded: every queryable
+uses a `RingChannel` (Zenoh's threads only enqueue; a flood drops the oldest requests instead of
+blocking Zenoh), and `step` drains them, together with the link to the control process and the
+shared telemetry ring, every few milliseconds. Requests are validated here and passed on only
+when valid; the control loop applies them at a cycle boundary and its reply names that cycle.
 Telemetry goes out with congestion control DROP: a slow subscriber loses batches (it sees the
-gap in the sequence numbers), the loop never waits. File I/O goes to the store's worker thread.
+gap in the sequence numbers), nobody waits. A change of state (a fault, a command) is published
+at once, in status and telemetry, with the reason. The audit log of every request, accepted or
+not, is written from here by an I/O thread.
 
 Keys, under the prefix (default `ufm/<rig_id>`):
 
     telemetry       publisher: batches of samples
-    status          queryable, and a publisher every status_interval_s
+    status          queryable, and a publisher every status_interval_s and at each change of state
     gains           queryable: the active gains
     gains/set       queryable: a request to set them (a separate key, so that an access-control
                     list can let viewers read the gains and only operators set them)
@@ -22,27 +23,33 @@ Keys, under the prefix (default `ufm/<rig_id>`):
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import zenoh
 
 from ufmd import messages
-from ufmd.inbox import Arm, Command, Disarm, Reset, SetGains, SetReference, Start, Stop
-from ufmd.loop import ControlLoop
 from ufmd.bus_config import BusConfig, Keys
+from ufmd.link import Link
 from ufmd.messages import Format, MessageError
 from ufmd.pid import GainBounds, PidGains
-from ufmd.reference import ReferenceConfig
+from ufmd.predict import SKIPPED, Prediction, PredictionWorker
+from ufmd.safety import State
 from ufmd.store import IoWorker
-from ufmd.typed import ConfigError, build
+from ufmd.telemetry import TelemetryRing
 
 log = logging.getLogger("ufmd.bus")
+
+POLL_S = 0.002  # how long `step` waits for the link before it looks at queries and telemetry
+REPLY_TIMEOUT_S = 5.0  # a request the control loop has not answered by then is answered for it
+MAX_BATCH = 1000  # samples in one telemetry message at most
+STATE_NAMES = tuple(s.name for s in State)
+
 
 def session_config(
     mode: str, listen: tuple[str, ...] = (), connect: tuple[str, ...] = (), config_file: str | Path = ""
@@ -69,7 +76,7 @@ def session_config(
 class Counters:
     __slots__ = (
         "gains_accepted", "gains_rejected", "commands_accepted", "commands_rejected", "status_queries",
-        "telemetry_batches", "telemetry_samples", "telemetry_lost", "publish_errors",
+        "telemetry_batches", "telemetry_samples", "telemetry_lost", "publish_errors", "unanswered",
     )
 
     def __init__(self) -> None:
@@ -84,8 +91,11 @@ class Counters:
 class _Pending:
     query: zenoh.Query
     key: str
-    command: Command
     fmt: Format
+    sent_s: float
+    gains: PidGains | None = None  # a gains request; None for a command
+    prediction: Prediction | None = Prediction()  # what the model says of requested gains; None: still running
+    reply: dict[str, Any] | None = None  # the control loop's, once it came
     audit: dict[str, Any] = field(default_factory=dict)
 
 
@@ -98,26 +108,34 @@ class Bus:
         self,
         config: BusConfig,
         session: zenoh.Session,
-        loop: ControlLoop,
+        link: Link,
+        ring: TelemetryRing,
         bounds: GainBounds,
-        io: IoWorker | None,
-        save_gains: Callable[[PidGains, int], None] | None = None,
+        status: dict[str, Any],
+        audit: IoWorker | None = None,
+        predictions: PredictionWorker | None = None,
     ) -> None:
+        """`status`: the control process's first snapshot (ufmd.bus_link.loop_status);
+        `predictions`: what the configured model says of a gain set ("" when nothing trips)."""
         self.config = config
         self.keys = Keys(config.key_prefix)
         self.session = session
-        self.loop = loop
+        self.link = link
+        self.ring = ring
         self.bounds = bounds
-        self.io = io
-        self._save_gains = save_gains
+        self.audit_io = audit
+        self.predictions = predictions
         self.counters = Counters()
-        self.gains_revision = 0
-        self.gains_since_cycle = 0
-        self._pending: list[_Pending] = []
-        self._published_seq = loop.telemetry.seq
-        self._status_every = max(1, round(config.status_interval_s / loop.period_s))
+        self.status_snapshot = status
+        self.period_s: float = status["period_s"]
+        self._gains_by_revision = {status["gains_revision"]: status["gains"]}
+        self._pending: dict[int, _Pending] = {}
+        self._ids = itertools.count(1)
+        self._published_seq = ring.seq
+        self._published_state = STATE_NAMES.index(status["state"])
         self._started_s = time.monotonic()
         self._entities: list[Any] = []
+        self.stopped = False
 
     # -- set-up -----------------------------------------------------------------------------
 
@@ -140,7 +158,7 @@ class Bus:
         self._entities = [self._telemetry, self._status_pub, self._alive] + [q for q, _ in self._queryables]
 
     def close(self) -> None:
-        for pending in self._pending:
+        for pending in self._pending.values():
             self._reply(pending.query, pending.key, messages.rejection("the daemon is stopping"), pending.fmt)
         self._pending.clear()
         for entity in reversed(self._entities):
@@ -150,53 +168,38 @@ class Bus:
                 log.debug("undeclare: %s", exc)
         self._entities = []
 
-    # -- the slack task ---------------------------------------------------------------------
+    # -- the work -----------------------------------------------------------------------------
 
-    def poll(self) -> None:
-        """Run between cycles on the control thread: requests, then telemetry and status."""
-        budget = self.config.requests_per_cycle
+    def step(self, timeout_s: float = POLL_S) -> None:
+        """Wait up to `timeout_s` for the control process, then serve everything that waits."""
+        message = self.link.receive(timeout_s)
+        while message is not None:
+            self._from_control(message)
+            message = self.link.receive_nowait()
         for queryable, handle in self._queryables:
-            while budget > 0:
-                query = queryable.try_recv()
-                if query is None:
-                    break
-                budget -= 1
+            query = queryable.try_recv()
+            while query is not None:
                 handle(query)
-        if self._pending:
-            self.loop.apply_inbox()  # we are at a cycle boundary: apply now, answer now
-            self._finish_pending()
-        telemetry = self.loop.telemetry
-        if telemetry.seq - self._published_seq >= self.config.telemetry_batch:
-            self._publish_telemetry()
-        if self.loop.cycle_index % self._status_every == 0:
-            self._publish(self._status_pub, self.status(), "msgpack")
+                query = queryable.try_recv()
+        if self.predictions is not None:
+            self._predicted(self.predictions.done())
+        self._publish_telemetry()
+        self._expire()
 
-    def _finish_pending(self) -> None:
-        still: list[_Pending] = []
-        for p in self._pending:
-            reply = p.command.reply
-            if not reply.wait(0):
-                still.append(p)
-                continue
-            if reply.ok and isinstance(p.command, SetGains):
-                self.gains_revision += 1
-                self.gains_since_cycle = reply.cycle
-                body = messages.gains_reply(p.command.gains, reply.cycle, self.gains_revision)
-                body["t_s"] = reply.cycle * self.loop.period_s
-                if self._save_gains and self.io:
-                    gains, cycle = p.command.gains, reply.cycle
-                    self.io.submit(lambda: self._save_gains(gains, cycle))
-                self.counters.gains_accepted += 1
-            else:
-                body = messages.command_reply(reply.ok, reply.detail, reply.cycle, self.loop.supervisor.state.name)
-                if reply.ok:
-                    self.counters.commands_accepted += 1
-                else:
-                    self.counters.commands_rejected += 1
-            self._audit({**p.audit, "result": "accepted" if reply.ok else "rejected",
-                         "reason": "" if reply.ok else reply.detail, "cycle": reply.cycle})
-            self._reply(p.query, p.key, body, p.fmt)
-        self._pending = still
+    def _from_control(self, message: dict[str, Any]) -> None:
+        kind = message["kind"]
+        if kind == "status":
+            self.status_snapshot = {k: v for k, v in message.items() if k != "kind"}
+            self._gains_by_revision.setdefault(self.status_snapshot["gains_revision"], self.status_snapshot["gains"])
+            self._publish(self._status_pub, self.status(), "msgpack")
+        elif kind == "state":
+            self.status_snapshot.update(state=message["state"], fault=message["fault"],
+                                        fault_count=message["fault_count"])
+            self._publish(self._status_pub, self.status(), "msgpack")
+        elif kind == "reply":
+            self._finish(message)
+        elif kind == "bye":
+            self.stopped = True
 
     # -- requests ---------------------------------------------------------------------------
 
@@ -204,10 +207,13 @@ class Bus:
         payload = query.payload
         return None if payload is None else payload.to_bytes()
 
+    def _active_gains(self) -> dict[str, float]:
+        return self.status_snapshot["gains"]
+
     def _on_gains_set(self, query: zenoh.Query) -> None:
         key = self.keys.gains_set
         raw = self._payload(query)
-        old = messages.gains_map(self.loop.pid.gains)
+        old = self._active_gains()
         fmt: Format = "json" if raw is not None and raw.lstrip()[:1] == b"{" else _format_asked(query)
         message: dict[str, Any] = {}
         try:
@@ -223,18 +229,38 @@ class Bus:
                          "payload_bytes": 0 if raw is None else len(raw)})
             self._reply(query, key, messages.rejection(str(exc), gains=old), fmt)
             return
-        command = SetGains(request.gains)
-        self.loop.inbox.put(command)
-        self._pending.append(_Pending(query, key, command, fmt, audit={
-            "key": key, "old": old, "new": messages.gains_map(request.gains), "requester": request.requester,
-        }))
+        gains = request.gains
+        pending = _Pending(query, key, fmt, time.monotonic(), gains=gains, prediction=self._prediction(gains), audit={
+            "key": key, "old": old, "new": messages.gains_map(gains), "requester": request.requester,
+            "payload_bytes": len(raw)})
+        self._forward(pending, {"command": "gains", "gains": messages.gains_map(gains)})
+
+    def _prediction(self, gains: PidGains) -> Prediction | None:
+        """The prediction if known (or none is made), None once one is under way."""
+        worker = self.predictions
+        if worker is None:
+            return Prediction(note="no prediction: [daemon] predict_gains = false")
+        known = worker.lookup(gains)
+        if known is not None:
+            return known
+        return None if worker.submit(gains) else SKIPPED
+
+    def _predicted(self, results: list[tuple[PidGains, Prediction]]) -> None:
+        for gains, prediction in results:
+            for request_id, pending in list(self._pending.items()):
+                if pending.gains == gains and pending.prediction is None:
+                    pending.prediction = prediction
+                    if pending.reply is not None:
+                        self._answer(request_id)
 
     def _on_gains_get(self, query: zenoh.Query) -> None:
         fmt = _format_asked(query)
         if query.payload is not None:
             body = messages.rejection(f"{self.keys.gains} is read-only: send set requests to {self.keys.gains_set}")
         else:
-            body = messages.gains_reply(self.loop.pid.gains, self.gains_since_cycle, self.gains_revision)
+            s = self.status_snapshot
+            body = {"v": messages.SCHEMA_VERSION, "ok": True, "gains": s["gains"], "cycle": s["gains_since_cycle"],
+                    "revision": s["gains_revision"]}
         self._reply(query, self.keys.gains, body, fmt)
 
     def _on_status_query(self, query: zenoh.Query) -> None:
@@ -253,24 +279,81 @@ class Bus:
             if raw is not None:
                 message, fmt = messages.decode(raw, self.config.max_payload_bytes)
             arguments, requester = messages.parse_command_request(name, message)
-            command = self._command(name, arguments)
+            request = messages.command_request(name, arguments)
         except MessageError as exc:
             self.counters.commands_rejected += 1
             self._audit({"key": key, "result": "rejected", "reason": str(exc), "requester": ""})
-            self._reply(query, key, messages.rejection(str(exc), state=self.loop.supervisor.state.name), fmt)
+            self._reply(query, key, messages.rejection(str(exc), state=self.status_snapshot["state"]), fmt)
             return
-        self.loop.inbox.put(command)
-        self._pending.append(_Pending(query, key, command, fmt, audit={
-            "key": key, "arguments": arguments, "requester": requester}))
+        pending = _Pending(query, key, fmt, time.monotonic(), audit={
+            "key": key, "arguments": arguments, "requester": requester})
+        self._forward(pending, request)
 
-    def _command(self, name: str, arguments: dict[str, Any]) -> Command:
-        if name == "reference":
-            try:
-                reference = build(ReferenceConfig, arguments, "reference").build()
-            except (ConfigError, ValueError) as exc:
-                raise MessageError(str(exc)) from None
-            return SetReference(reference)
-        return {"arm": Arm, "start": Start, "disarm": Disarm, "stop": Stop, "reset": Reset}[name]()
+    def _forward(self, pending: _Pending, request: dict[str, Any]) -> None:
+        request_id = next(self._ids)
+        self._pending[request_id] = pending
+        if not self.link.send({"kind": "request", "id": request_id, **request}):
+            del self._pending[request_id]
+            self._answer_for_the_loop(pending, "the control loop's inbox is full; try again")
+
+    def _finish(self, reply: dict[str, Any]) -> None:
+        """The control loop's reply: answer now, or once the prediction is in too."""
+        pending = self._pending.get(reply["id"])
+        if pending is None:
+            return
+        pending.reply = reply
+        self.status_snapshot["state"] = reply["state"]  # what a command can change, fresh at once
+        self.status_snapshot["reference"] = reply.get("reference", self.status_snapshot["reference"])
+        if reply["ok"] and pending.gains is not None:
+            revision = reply["gains_revision"]
+            self._gains_by_revision[revision] = messages.gains_map(pending.gains)
+            while len(self._gains_by_revision) > 64:
+                self._gains_by_revision.pop(next(iter(self._gains_by_revision)))
+            self.status_snapshot.update(gains=messages.gains_map(pending.gains), gains_revision=revision,
+                                        gains_since_cycle=reply["cycle"])
+        if pending.prediction is not None:
+            self._answer(reply["id"])
+
+    def _answer(self, request_id: int) -> None:
+        pending = self._pending.pop(request_id)
+        reply = pending.reply
+        assert reply is not None and pending.prediction is not None
+        warning = pending.prediction.warning
+        ok = reply["ok"]
+        if ok and pending.gains is not None:
+            body = messages.gains_reply(pending.gains, reply["cycle"], reply["gains_revision"])
+            body["t_s"] = reply["cycle"] * self.period_s
+            body["prediction"] = pending.prediction.note
+            if warning:
+                body["warning"] = warning
+            self.counters.gains_accepted += 1
+        else:
+            body = messages.command_reply(ok, reply["detail"], reply["cycle"], reply["state"])
+            if not ok:
+                body["reason"] = reply["detail"]
+            counter = "commands_accepted" if ok else ("gains_rejected" if pending.gains else "commands_rejected")
+            setattr(self.counters, counter, getattr(self.counters, counter) + 1)
+        self._audit({**pending.audit, "result": "accepted" if ok else "rejected",
+                     "reason": "" if ok else reply["detail"], "warning": warning, "cycle": reply["cycle"]})
+        self._reply(pending.query, pending.key, body, pending.fmt)
+
+    def _expire(self) -> None:
+        if not self._pending:
+            return
+        now = time.monotonic()
+        for request_id in [i for i, p in self._pending.items() if now - p.sent_s > REPLY_TIMEOUT_S]:
+            pending = self._pending[request_id]
+            if pending.reply is not None:  # only the prediction is late: answer without it
+                pending.prediction = Prediction(note=f"no prediction within {REPLY_TIMEOUT_S:g} s")
+                self._answer(request_id)
+            else:
+                del self._pending[request_id]
+                self._answer_for_the_loop(pending, f"the control loop did not answer within {REPLY_TIMEOUT_S:g} s")
+
+    def _answer_for_the_loop(self, pending: _Pending, reason: str) -> None:
+        self.counters.unanswered += 1
+        self._audit({**pending.audit, "result": "rejected", "reason": reason})
+        self._reply(pending.query, pending.key, messages.rejection(reason, state=self.status_snapshot["state"]), pending.fmt)
 
     # -- output -----------------------------------------------------------------------------
 
@@ -291,65 +374,61 @@ class Bus:
             log.debug("publish failed: %s", exc)
 
     def _publish_telemetry(self) -> None:
-        ring = self.loop.telemetry
-        batch = ring.since(self._published_seq)
+        ring = self.ring
+        waiting = ring.seq - self._published_seq
+        if waiting <= 0:
+            return
+        batch = ring.since(max(self._published_seq, ring.seq - MAX_BATCH))
         seqs = batch["seq"]
         if len(seqs) == 0:
             return
+        states = batch["state"]
+        changed = bool((states != self._published_state).any())
+        if len(seqs) < self.config.telemetry_batch and not changed:
+            return
+        if changed:  # the control process said why before it pushed the sample: read it now
+            message = self.link.receive_nowait()
+            while message is not None:
+                self._from_control(message)
+                message = self.link.receive_nowait()
         self.counters.telemetry_lost += int(seqs[0]) - self._published_seq
         self._published_seq = int(seqs[-1]) + 1
+        self._published_state = int(states[-1])
+        revision = int(batch["gains_revision"][-1])
         body = {
             "v": messages.SCHEMA_VERSION,
             "rig": self.config.rig_id,
             "seq": int(seqs[0]),
             "n": len(seqs),
-            "period_s": self.loop.period_s,
-            "gains": messages.gains_map(self.loop.pid.gains),
-            "gains_revision": self.gains_revision,
+            "period_s": self.period_s,
+            "gains": self._gains_by_revision.get(revision, self._active_gains()),
+            "gains_revision": revision,
             "t": batch["t_s"].tolist(),
             "r": _finite_list(batch["r_rad"]),
             "y": _finite_list(batch["y_rad"]),
             "u": batch["u_volts"].tolist(),
             "accel": _finite_list(batch["accel_mps2"]),
-            "state": batch["state"].tolist(),
+            "state": states.tolist(),
+            "missed": batch["missed"].tolist(),
+            "fault": self.status_snapshot["fault"],
         }
         self._publish(self._telemetry, body, "msgpack")
         self.counters.telemetry_batches += 1
         self.counters.telemetry_samples += len(seqs)
 
     def status(self) -> dict[str, Any]:
-        loop = self.loop
-        sup = loop.supervisor
-        stats = loop.stats
-        window = max(1, round(1.0 / loop.period_s))
         return {
             "v": messages.SCHEMA_VERSION,
             "rig": self.config.rig_id,
-            "state": sup.state.name,
-            "fault": sup.fault_reason,
-            "fault_count": sup.fault_count,
-            "cycle": loop.cycle_index,
-            "t_s": loop.timebase.now_s,
-            "period_s": loop.period_s,
-            "reference": loop.reference.name,
-            "gains": messages.gains_map(loop.pid.gains),
-            "gains_revision": self.gains_revision,
-            "loop": {"cycles": stats.cycles, "overruns": stats.overruns, "missed_periods": stats.missed_periods,
-                     **{k: _finite(v) for k, v in stats.percentiles_us(window).items()}},
+            **self.status_snapshot,
             "bus": self.counters.as_map(),
-            "io": {"dropped": self.io.dropped if self.io else 0, "failures": self.io.failures if self.io else 0},
             "uptime_s": time.monotonic() - self._started_s,
         }
 
     def _audit(self, record: dict[str, Any]) -> None:
-        if self.io is None:
+        if self.audit_io is None:
             return
-        record = {"unix_s": time.time(), "cycle": self.loop.cycle_index, **record}
-        self.io.audit(record)
-
-
-def _finite(value: float) -> float | None:
-    return value if math.isfinite(value) else None
+        self.audit_io.audit({"unix_s": time.time(), "cycle": self.status_snapshot["cycle"], **record})
 
 
 def _finite_list(values: Any) -> list[float | None]:

@@ -89,7 +89,9 @@ def _parser(chosen: str | None = None) -> argparse.ArgumentParser:
     run.add_argument("--listen", action="append", metavar="ENDPOINT", help="Zenoh endpoint to listen on (repeatable)")
     run.add_argument("--no-bus", action="store_true", help="run without the Zenoh interface")
     run.add_argument("--state-dir", help="where the active gains and the audit log are kept")
-    run.add_argument("--record", type=Path, metavar="FILE", help="write the run's telemetry to FILE (CSV) at the end")
+    run.add_argument("--autostart", action="store_true",
+                     help="arm and start the reference once up, as [daemon] autostart (only after a clean end of the last run)")
+    run.add_argument("--record", type=Path, metavar="FILE", help="record every cycle of the run to FILE (CSV, written at the end)")
     run.add_argument("--gains", type=Path, metavar="FILE", help="start with the [gains] of FILE (e.g. from ufmd tune)")
     run.add_argument("--kp", type=float, help="override the configured proportional gain")
     run.add_argument("--ki", type=float, help="override the configured integral gain")
@@ -151,7 +153,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             return EXIT_USAGE
         config = dataclasses.replace(config, gains=gains)
     options = RunOptions(duration_s=args.duration, virtual_time=args.virtual_time, persisted_gains=not overrides,
-                         record_path=args.record)
+                         record_path=args.record, autostart=args.autostart)
     return run(config, options)
 
 

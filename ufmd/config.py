@@ -7,6 +7,7 @@ file, the key, the value and what was expected.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 import typing
@@ -20,7 +21,7 @@ from ufmd.typed import ConfigError, build
 from ufmd.pid import PAPER_FPA_GAINS, GainBounds, PidConfig, PidGains
 from ufmd.reference import ReferenceConfig
 from ufmd.rt import RtConfig
-from ufmd.safety import SafetyConfig
+from ufmd.safety import SafetyConfig, reference_violation
 
 
 @dataclass(frozen=True)
@@ -43,9 +44,17 @@ class HalConfig:
 
 @dataclass(frozen=True)
 class DaemonConfig:
-    autostart: bool = True  # arm and start the reference as soon as the loop runs
+    # Arm and start the reference as soon as the loop runs, but only after a clean end of the
+    # last run (never after a fault, a crash, a kill or a power cut): a rig must not move by
+    # itself at boot unless its operator chose so here.
+    autostart: bool = False
     status_interval_s: float = 1.0
-    state_dir: str = "/var/lib/ufmd"  # active gains and the audit log; "" keeps nothing
+    state_dir: str = "/var/lib/ufmd"  # gains, audit log, how the last run ended; "" keeps nothing
+    predict_gains: bool = True  # run requested gains on the [sim] twin first and warn of a predicted fault
+
+    def __post_init__(self) -> None:
+        if not 0.01 <= self.status_interval_s <= 60:
+            raise ValueError(f"status_interval_s = {self.status_interval_s!r}: expected 0.01 .. 60 s")
 
 
 @dataclass(frozen=True)
@@ -72,6 +81,11 @@ def parse(text: str, source: str) -> Config:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    return from_data(data, source)
+
+
+def from_data(data: Mapping[str, Any], source: str) -> Config:
+    """A configuration from its tables as maps (TOML, or what `to_data` wrote), checked whole."""
     backend_names = set(_backend_names())
     unknown = sorted(set(data) - set(_SECTIONS) - backend_names)
     if unknown:
@@ -86,8 +100,19 @@ def parse(text: str, source: str) -> Config:
     problem = config.gain_bounds.violation(config.gains)
     if problem:
         raise ConfigError(f"{source}: [gains] {problem} of [gain_bounds]")
+    reference = config.reference.build()
+    refused = reference_violation(reference.extent(), reference.name, config.safety)
+    if refused:
+        raise ConfigError(f"{source}: [reference] {refused} of [safety]")
     backend_config(config)  # validate the chosen backend's table now, not at start-up
     return config
+
+
+def to_data(config: Config) -> dict[str, Any]:
+    """The configuration as plain maps, as `from_data` reads them (for the bus process)."""
+    data: dict[str, Any] = {name: dataclasses.asdict(getattr(config, name)) for name in _SECTIONS}
+    data.update(config.backend_tables)
+    return data
 
 
 def load(path: str | Path) -> Config:

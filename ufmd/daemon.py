@@ -1,6 +1,11 @@
-"""The composition root: configuration → HAL → PID, supervisor, reference → loop → bus and
-store; signals; status lines; shutdown with the output safe. The only module that knows every
-part. Virtual-time runs (simulation, soak) leave the bus and the state directory alone.
+"""The composition root: configuration → HAL → PID, supervisor, reference → loop → bus process
+and store; signals; status lines; shutdown with the output safe. The only module that knows
+every part. Virtual-time runs (simulation, soak) leave the bus and the state directory alone.
+
+The daemon lives on through faults: a fault latches, the output stays safe and the operator can
+see it and reset it (ufmd cmd reset). Only `cmd stop`, SIGTERM or SIGINT end a real-time run (or
+`--duration`). How the run ended is recorded in the state directory, and a start after anything
+but a clean end comes up IDLE whatever `autostart` says.
 """
 
 from __future__ import annotations
@@ -13,29 +18,33 @@ import os
 import signal
 import sys
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TextIO
+from typing import Any, Callable, TextIO
 
 import numpy as np
-import zenoh
 
+from ufmd import config as config_mod
 from ufmd import metrics
-from ufmd.bus import Bus, session_config
+from ufmd.bus_link import BusLink, BusProcess, loop_status
 from ufmd.config import Config, ConfigError, backend_config
-from ufmd.hal import Hal, backend_class
+from ufmd.hal import STATUS_DEVICE_SAFE, Hal, HalError, backend_class
 from ufmd.inbox import Inbox
-from ufmd.loop import ControlLoop, LoopStats, RealClock, TelemetryRing, Timebase, VirtualClock
+from ufmd.loop import ControlLoop, LoopStats, RealClock, Timebase, VirtualClock
 from ufmd.notify import Heartbeat, Notifier, watchdog_interval_s
 from ufmd.pid import Pid
 from ufmd.rt import ControlThread, RtReport
 from ufmd.safety import State, Supervisor
-from ufmd.store import IoWorker, StateStore, write_recording
+from ufmd.store import IoWorker, LastEnd, Recorder, StateStore
+from ufmd.telemetry import SharedRing, TelemetryRing
 
 log = logging.getLogger("ufmd")
 
 EXIT_OK = 0
 EXIT_FAULT = 1
+RECONNECT_EVERY_S = 1.0  # how often a lost device is tried again
+BUS_RESTART_EVERY_S = 5.0  # how often a bus process that died is started again
 
 
 @dataclass(frozen=True)
@@ -43,7 +52,8 @@ class RunOptions:
     duration_s: float | None = None
     virtual_time: bool = False
     persisted_gains: bool = True  # start from the state directory's gains (not when given explicitly)
-    record_path: Path | None = None  # write the run's telemetry there as CSV when it ends
+    record_path: Path | None = None  # the run's telemetry, as CSV
+    autostart: bool = False  # arm and start at once (as [daemon] autostart, after a clean last end only)
 
 
 @dataclass
@@ -52,10 +62,11 @@ class System:
     hal: Hal
     loop: ControlLoop
     clock: RealClock | VirtualClock
+    shared_ring: SharedRing | None = None  # the telemetry ring in shared memory, for the bus process
     rt_report: RtReport = RtReport(())  # what the control thread's real-time set-up obtained
 
 
-def build_system(config: Config, virtual_time: bool, duration_s: float | None = None) -> System:
+def build_system(config: Config, virtual_time: bool, shared_ring: bool = False) -> System:
     period_s = config.loop.period_s
     timebase = Timebase()
     hal_cls = backend_class(config.hal.backend)
@@ -66,7 +77,7 @@ def build_system(config: Config, virtual_time: bool, duration_s: float | None = 
             f"{config.source}: [pid] output limits [{config.pid.output_min_volts}, "
             f"{config.pid.output_max_volts}] V exceed the DAC range [{dac_lo}, {dac_hi}] V"
         )
-    cycles = math.ceil(duration_s / period_s) + 2 if duration_s else 0
+    shared = SharedRing(config.loop.telemetry_capacity) if shared_ring else None
     loop = ControlLoop(
         hal=hal,
         pid=Pid(config.gains, config.pid, period_s),
@@ -74,64 +85,120 @@ def build_system(config: Config, virtual_time: bool, duration_s: float | None = 
         supervisor=Supervisor(config.safety, hal.info, period_s),
         period_s=period_s,
         timebase=timebase,
-        telemetry=TelemetryRing(max(config.loop.telemetry_capacity, cycles)),
+        telemetry=shared.ring if shared else TelemetryRing(config.loop.telemetry_capacity),
         stats=LoopStats(),
         inbox=Inbox(),
         overrun_policy=config.loop.overrun_policy,
     )
-    return System(config, hal, loop, VirtualClock() if virtual_time else RealClock())
+    return System(config, hal, loop, VirtualClock() if virtual_time else RealClock(), shared)
 
 
 def run(config: Config, options: RunOptions, out: TextIO = sys.stdout) -> int:
-    with_bus = config.bus.enabled and not options.virtual_time
-    store = _state_store(config) if with_bus else None
-    if store is not None and options.persisted_gains:
-        config = _with_persisted_gains(config, store)
-    system = build_system(config, options.virtual_time, options.duration_s)
-    loop = system.loop
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
-    max_cycles = round(options.duration_s / config.loop.period_s) if options.duration_s else None
+    try:
+        if options.virtual_time:
+            return _run_virtual(config, options, stop, out)
+        return _run_real_time(config, options, stop, out)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _run_virtual(config: Config, options: RunOptions, stop: threading.Event, out: TextIO) -> int:
+    """A simulation: as fast as the code goes, started at once (no operator can arm it), ended
+    by a fault (no operator can reset it), with no bus and no state directory."""
+    system = build_system(config, virtual_time=True)
+    loop = system.loop
+    recorder = Recorder(options.record_path, loop.telemetry) if options.record_path else None
+    system.hal.open()
+    try:
+        loop.arm_and_start()
+        _print_header(system, options, "", out)
+        loop.run(system.clock, lambda: stop.is_set() or loop.supervisor.state is State.FAULT,
+                 _max_cycles(config, options), in_slack=recorder.drain_when_half_full if recorder else None)
+        _drain_events(loop)
+        system.hal.safe()
+        confirmation = confirm_safe(system.hal, loop.hal_lost)
+    finally:
+        system.hal.close()
+    return _finish(system, recorder, confirmation, out)
+
+
+def _run_real_time(config: Config, options: RunOptions, stop: threading.Event, out: TextIO) -> int:
+    store = _state_store(config)
+    last_end = store.last_end() if store else LastEnd(True, "no state directory")
+    if store is not None and options.persisted_gains:
+        config = _with_persisted_gains(config, store)
+    with_bus = config.bus.enabled
+    system = build_system(config, virtual_time=False, shared_ring=with_bus)
+    loop = system.loop
+    recorder = Recorder(options.record_path, loop.telemetry) if options.record_path else None
     io = IoWorker(store) if store is not None else None
-    session = bus = None
     notifier = Notifier.from_environ()
+    bus = link = None
+    started = False
+    error = ""
     try:
         system.hal.open()
+        if store is not None:
+            store.record_start()
+            started = True
         if io is not None:
             io.start()
         if with_bus:
-            session, bus = open_bus(config, loop, io, store)
-        if config.daemon.autostart:
-            loop.arm_and_start()
-        _print_header(system, options, bus, out)
-        if options.virtual_time:
-            loop.run(system.clock, lambda: stop.is_set() or loop.supervisor.state is State.FAULT, max_cycles)
-            _drain_events(loop)
-        else:
-            control = _start_control(system, stop, max_cycles)
-            # Every part is up: the HAL open, the bus declared, the loop running under its
-            # real-time set-up: only now READY=1.
-            notifier.ready(_notify_status(loop, system.rt_report))
-            _supervise(system, control, notifier, out)
+            bus, link = start_bus(system, store, io)
+        _start_or_stay_idle(loop, options.autostart or config.daemon.autostart, last_end)
+        _print_header(system, options, bus.where if bus else "", out)
+        control = _start_control(system, stop, _max_cycles(config, options))
+        # Every part is up: the HAL open, the bus serving, the loop running under its real-time
+        # set-up: only now READY=1.
+        notifier.ready(_notify_status(loop, system.rt_report))
+        _supervise(system, control, notifier, out, _Housekeeping(system, bus, link, recorder, io, last_end))
+    except BaseException as exc:
+        error = f"{type(exc).__name__}: {exc}"
+        raise
     finally:
         notifier.stopping()
-        system.hal.safe()
+        if not loop.hal_lost:
+            system.hal.safe()
+        confirmation = confirm_safe(system.hal, loop.hal_lost)
+        if link is not None:
+            link.close()
         if bus is not None:
-            bus.close()
-        if session is not None:
-            close_session(session)
+            bus.stop()
         if io is not None:
             io.close()
+        if started:
+            _record_end(store, loop.supervisor.fault_reason, error)  # type: ignore[arg-type]
         system.hal.close()
         notifier.close()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        if system.shared_ring is not None:
+            system.shared_ring.close()
+    return _finish(system, recorder, confirmation, out)
+
+
+def _record_end(store: StateStore, fault_reason: str, error: str) -> None:
+    if error:
+        store.record_end("with an error", error)
+    elif fault_reason:
+        store.record_end("in FAULT", fault_reason)
+    else:
+        store.record_end("clean")
+
+
+def _max_cycles(config: Config, options: RunOptions) -> int | None:
+    return round(options.duration_s / config.loop.period_s) if options.duration_s else None
+
+
+def _finish(system: System, recorder: Recorder | None, confirmation: str, out: TextIO) -> int:
     _print_summary(system, out)
-    if options.record_path is not None:
-        _record(system, options.record_path, out)
-    print(f"ufmd: stopped, output safe ({system.hal.info.safe_volts:g} V)", file=out)
-    if loop.supervisor.state is State.FAULT:
-        print(f"FAULT: {loop.supervisor.fault_reason}", file=out)
+    if recorder is not None:
+        _record(system, recorder, out)
+    print(f"ufmd: stopped, {confirmation}", file=out)
+    reason = system.loop.supervisor.fault_reason
+    if reason:
+        print(f"FAULT: {reason}", file=out)
         return EXIT_FAULT
     return EXIT_OK
 
@@ -158,65 +225,150 @@ def _with_persisted_gains(config: Config, store: StateStore) -> Config:
     return dataclasses.replace(config, gains=loaded.gains)
 
 
-def open_bus(
-    config: Config, loop: ControlLoop, io: IoWorker | None, store: StateStore | None
-) -> tuple[zenoh.Session, Bus]:
-    """Open the Zenoh session, declare the daemon's keys, and make the bus the loop's slack task."""
-    session = _open_session(config)
-    bus = Bus(config.bus, session, loop, config.gain_bounds, io, store.save_gains if store else None)
-    bus.declare()
-    loop.slack = bus.poll
-    return session, bus
+def _start_or_stay_idle(loop: ControlLoop, autostart: bool, last_end: LastEnd) -> None:
+    if not autostart:
+        log.info("IDLE: the arm moves once an operator arms and starts it (ufmd cmd arm, then ufmd cmd start)")
+    elif not last_end.clean:
+        log.warning("IDLE, not starting by itself: %s; arm and start it once it is safe to", last_end.text)
+    else:
+        loop.arm_and_start()
 
 
-def close_session(session: zenoh.Session, timeout_s: float = 5.0) -> None:
-    """Close in a helper thread and wait a bounded time: a stuck close must not hang the exit."""
-    closer = threading.Thread(target=session.close, name="ufmd-zenoh-close", daemon=True)
-    closer.start()
-    closer.join(timeout_s)
-    if closer.is_alive():
-        log.error("the Zenoh session did not close within %.0f s; exiting anyway", timeout_s)
+def start_bus(system: System, store: StateStore | None, io: IoWorker | None) -> tuple[BusProcess, BusLink]:
+    """Start the bus process on the system's shared ring, and make its link the loop's slack task."""
+    config, loop = system.config, system.loop
+    save = None
+    if store is not None and io is not None:
+        save = functools.partial(_save_gains, io, store)
+    link = BusLink(loop, config.bus.requests_per_cycle, save)
+    setup = {
+        "config": config_mod.to_data(config), "source": config.source,
+        "state_dir": config.daemon.state_dir if store is not None else "",
+        "predict": config.daemon.predict_gains, "status": {**loop_status(loop), "io": {}, "rt": ""},
+    }
+    bus = BusProcess(setup, system.shared_ring)  # type: ignore[arg-type]
+    link.attach(bus.start())
+    loop.slack = link.poll
+    return bus, link
 
 
-def _open_session(config: Config) -> zenoh.Session:
-    bus = config.bus
+def _save_gains(io: IoWorker, store: StateStore, gains: Any, cycle: int) -> None:
+    io.submit(lambda: store.save_gains(gains, cycle))
+
+
+def confirm_safe(hal: Hal, lost: bool) -> str:
+    """What the final line may claim: safe only as far as the device confirms it, else which
+    backstop holds the output."""
+    info = hal.info
+    backstop = (
+        f"; the device's own watchdog makes it safe {info.watchdog_s * 1e3:g} ms after the last frame"
+        if info.watchdog_s else "; nothing else holds it safe"
+    )
+    if lost:
+        return f"output NOT confirmed safe: the device is disconnected{backstop}"
     try:
-        zconfig = session_config("peer", listen=bus.listen, config_file=bus.zenoh_config)
-        return zenoh.open(zconfig)
-    except Exception as exc:  # zenoh raises one exception type for every reason
-        where = bus.zenoh_config or ", ".join(bus.listen)
-        raise ConfigError(f"{config.source}: [bus] cannot open the Zenoh session ({where}): {exc}") from None
+        sample = hal.read()
+    except HalError as exc:
+        return f"output NOT confirmed safe: {type(exc).__name__}: {exc}{backstop}"
+    if sample.status & STATUS_DEVICE_SAFE:
+        return f"output safe ({info.safe_volts:g} V, confirmed by the {info.name} device)"
+    return f"output NOT confirmed safe: the device does not report it{backstop}"
 
 
 def _start_control(system: System, stop: threading.Event, max_cycles: int | None) -> ControlThread:
     """The control thread, running once its real-time set-up is applied (and logged)."""
-    loop = system.loop
-    control = ControlThread(
-        loop, system.clock, system.config.rt, lambda: stop.is_set() or loop.supervisor.state is State.FAULT, max_cycles
-    )
+    control = ControlThread(system.loop, system.clock, system.config.rt, stop.is_set, max_cycles)
     system.rt_report = control.start()
     log.info("%s", system.rt_report.summary())
     return control
 
 
-def _supervise(system: System, control: ControlThread, notifier: Notifier, out: TextIO) -> None:
-    """Status lines and the systemd heartbeat until the control thread ends."""
+@dataclass
+class _Housekeeping:
+    """What the main thread looks after once a period of the status line: the bus process,
+    a lost device, the recording, the status snapshot."""
+
+    system: System
+    bus: BusProcess | None
+    link: BusLink | None
+    recorder: Recorder | None
+    io: IoWorker | None
+    last_end: LastEnd
+    _reconnect_at: float = 0.0
+    _bus_restart_at: float = 0.0
+
+    def __call__(self) -> None:
+        loop = self.system.loop
+        if loop.hal_lost:
+            self._reconnect()
+        if self.recorder is not None:
+            self.recorder.drain()
+        if self.bus is not None and self.link is not None:
+            if not self.bus.alive():
+                self._restart_bus()
+            self.link.send_status(self.snapshot())
+
+    def snapshot(self) -> dict[str, Any]:
+        io = self.io
+        return {
+            **loop_status(self.system.loop),
+            "io": {"dropped": io.dropped if io else 0, "failures": io.failures if io else 0},
+            "rt": self.system.rt_report.short(),
+            "last_end": self.last_end.text,
+            "bus_starts": self.bus.starts if self.bus else 0,
+        }
+
+    def _reconnect(self) -> None:
+        now = time.monotonic()
+        if now < self._reconnect_at:
+            return
+        self._reconnect_at = now + RECONNECT_EVERY_S
+        try:
+            self.system.hal.open()  # the loop leaves the device alone while it is lost
+        except HalError as exc:
+            log.warning("the device is still gone: %s", exc)
+            return
+        self.system.loop.hal_lost = False
+        log.warning("the device is back (still FAULT): reset, then arm and start, to move the arm again")
+
+    def _restart_bus(self) -> None:
+        now = time.monotonic()
+        if now < self._bus_restart_at:
+            return
+        self._bus_restart_at = now + BUS_RESTART_EVERY_S
+        assert self.bus is not None and self.link is not None
+        log.error("the bus process exited (status %s); starting it again", self.bus.proc.returncode if self.bus.proc else "?")
+        self.link.attach(None)
+        self.bus.setup["status"] = self.snapshot()
+        try:
+            self.link.attach(self.bus.start())
+        except ConfigError as exc:
+            log.error("the bus did not come back: %s", exc)
+
+
+def _supervise(system: System, control: ControlThread, notifier: Notifier, out: TextIO, housekeeping: Callable[[], None]) -> None:
+    """Status lines, housekeeping and the systemd heartbeat until the control thread ends."""
     loop = system.loop
     interval = system.config.daemon.status_interval_s
     per_status = max(1, round(interval / loop.period_s))
     watchdog_s = watchdog_interval_s(os.environ, os.getpid())
     status = functools.partial(_notify_status, loop, system.rt_report)
     with Heartbeat(notifier, lambda: loop.stats.cycles, status, watchdog_s or interval, watchdog_s is not None):
+        housekeeping()
         while not control.done.wait(interval):
             _drain_events(loop)
+            housekeeping()
             print(_status_line(loop, per_status), file=out, flush=True)
     control.join()
     _drain_events(loop)
+    housekeeping()
 
 
 def _notify_status(loop: ControlLoop, report: RtReport) -> str:
     s = loop.stats
-    return f"{loop.supervisor.state.name}, {s.cycles} cycles, {s.overruns} overruns, {report.short()}"
+    fault = f" ({loop.supervisor.fault_reason})" if loop.supervisor.fault_reason else ""
+    return (f"{loop.supervisor.state.name}{fault}, {s.cycles} cycles, {s.overruns} overruns, "
+            f"{loop.supervisor.misses} misses, {report.short()}")
 
 
 def _drain_events(loop: ControlLoop) -> None:
@@ -233,11 +385,11 @@ def _status_line(loop: ControlLoop, window: int) -> str:
         f"t={loop.timebase.now_s:8.2f} s {loop.supervisor.state.name:<8} r={loop.last_r:+.3f} "
         f"y={loop.last_y:+.4f} rad u={loop.last_u:+6.3f} V "
         f"wake p99={p.get('wake_p99_us', math.nan):7.1f} us compute p99={p.get('compute_p99_us', math.nan):6.1f} us "
-        f"overruns={stats.overruns}"
+        f"overruns={stats.overruns} misses={loop.supervisor.misses}"
     )
 
 
-def _print_header(system: System, options: RunOptions, bus: Bus | None, out: TextIO) -> None:
+def _print_header(system: System, options: RunOptions, bus_where: str, out: TextIO) -> None:
     cfg = system.config
     hal = system.hal
     model = getattr(hal, "model", None)
@@ -249,37 +401,40 @@ def _print_header(system: System, options: RunOptions, bus: Bus | None, out: Tex
         file=out,
         flush=True,
     )
-    if bus is not None:
-        where = cfg.bus.zenoh_config or ", ".join(cfg.bus.listen)
-        print(f"ufmd: Zenoh on {where}, keys {bus.keys.prefix}/**", file=out, flush=True)
+    if bus_where:
+        print(f"ufmd: Zenoh on {bus_where}, keys {cfg.bus.key_prefix}/**", file=out, flush=True)
     if not options.virtual_time:
-        print("ufmd: Ctrl-C or SIGTERM stops with the output safe", file=out, flush=True)
+        state = system.loop.supervisor.state.name
+        hint = "" if state == "RUNNING" else " (ufmd cmd arm, then ufmd cmd start, to move the arm)"
+        print(f"ufmd: {state}{hint}; Ctrl-C or SIGTERM stops with the output safe", file=out, flush=True)
 
 
-def _record(system: System, path: Path, out: TextIO) -> None:
-    telemetry = system.loop.telemetry
-    record = telemetry.since(0)
-    lost = telemetry.seq - len(record["seq"])
+def _record(system: System, recorder: Recorder, out: TextIO) -> None:
     g = system.loop.pid.gains
-    rows = write_recording(path, record, f"gains Kp={g.kp:g} Ki={g.ki:g} Kd={g.kd:g}")
-    note = f" (the first {lost} fell out of the ring; raise [loop] telemetry_capacity)" if lost else ""
-    print(f"ufmd: {rows} samples recorded to {path}{note}", file=out)
+    rows, lost = recorder.finish(f"gains Kp={g.kp:g} Ki={g.ki:g} Kd={g.kd:g}")
+    note = f" ({lost} lost: the ring filled between two drains; raise [loop] telemetry_capacity)" if lost else ""
+    print(f"ufmd: {rows} samples recorded to {recorder.path}{note}", file=out)
 
 
 def _print_summary(system: System, out: TextIO) -> None:
     loop = system.loop
-    record = loop.telemetry.since(0)
-    running = record["state"] == State.RUNNING
+    telemetry = loop.telemetry
+    record = telemetry.since(0)
+    running = (record["state"] == State.RUNNING) & (record["missed"] == 0)
     if np.count_nonzero(running) > 1:
         t = record["t_s"][running]
         t = t - t[0]
         horizon = float(t[-1]) + loop.period_s
         summary = metrics.tracking_summary(t, record["r_rad"][running], record["y_rad"][running], loop.reference.segments(horizon))
         print(metrics.format_summary(summary), file=out)
+        if telemetry.seq > telemetry.capacity:
+            print(f"(tracking over the last {telemetry.capacity} cycles, what the telemetry ring holds)", file=out)
     s = loop.stats
+    sup = loop.supervisor
     p = s.percentiles_us()
     print(
-        f"loop: {s.cycles} cycles, {s.overruns} overruns, {s.missed_periods} missed periods; "
+        f"loop: {s.cycles} cycles, {s.overruns} overruns, {s.missed_periods} missed periods, "
+        f"{sup.late_wakes} late wakes, {sup.misses} cycles without a sample, {sup.fault_count} faults; "
         f"compute p50 {p.get('compute_p50_us', math.nan):.1f} us, p99 {p.get('compute_p99_us', math.nan):.1f} us; "
         f"wake p50 {p.get('wake_p50_us', math.nan):.1f} us, p99 {p.get('wake_p99_us', math.nan):.1f} us, "
         f"max {p.get('wake_max_us', math.nan):.1f} us",

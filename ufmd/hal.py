@@ -24,11 +24,19 @@ STATUS_ENCODER_FAULT = 1 << 2
 
 
 class HalError(Exception):
-    """A hardware fault; the message says what failed."""
+    """A hardware fault; the message says what failed.
+
+    `transient` says whether the error costs one sample (a frame late or damaged: the loop counts
+    it against its miss budget) or says the device cannot be trusted (the loop latches a fault).
+    """
+
+    transient = False
 
 
 class HalTimeout(HalError):
     """The device did not answer within the exchange's deadline."""
+
+    transient = True
 
 
 class HalDisconnected(HalError):
@@ -37,6 +45,8 @@ class HalDisconnected(HalError):
 
 class HalCorruptFrame(HalError):
     """A frame arrived damaged (CRC, framing, length) or out of sequence."""
+
+    transient = True
 
 
 class HalOutOfRange(HalError):
@@ -64,11 +74,12 @@ class HalInfo:
     dac_range_volts: tuple[float, float]
     dac_resolution_volts: float
     safe_volts: float = 0.0
+    watchdog_s: float | None = None  # the device's own watchdog: its output goes safe this long after the last frame
 
     @classmethod
     def symmetric(
         cls, name: str, encoder_counts_per_rev: int, hub_angle_range_rad: float, accel_range_mps2: float,
-        dac_range_volts: tuple[float, float], dac_bits: int,
+        dac_range_volts: tuple[float, float], dac_bits: int, watchdog_s: float | None = None,
     ) -> HalInfo:
         """A device whose angle and acceleration ranges are ± a bound, with a bipolar DAC of
         `dac_bits` (its resolution is the range over 2**bits; 0 V is a code)."""
@@ -81,6 +92,7 @@ class HalInfo:
             dac_range_volts=(lo, hi),
             dac_resolution_volts=(hi - lo) / 2**dac_bits,
             safe_volts=0.0,
+            watchdog_s=watchdog_s,
         )
 
     @property

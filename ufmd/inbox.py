@@ -19,16 +19,18 @@ from ufmd.reference import Reference
 class Reply:
     """Filled in by the loop once the command is applied (or refused)."""
 
-    __slots__ = ("_done", "ok", "detail", "cycle")
+    __slots__ = ("_done", "ok", "detail", "cycle", "gains_revision")
 
     def __init__(self) -> None:
         self._done = threading.Event()
         self.ok = False
         self.detail = ""
         self.cycle = -1
+        self.gains_revision = -1
 
-    def complete(self, ok: bool, detail: str, cycle: int) -> None:
-        self.ok, self.detail, self.cycle = ok, detail, cycle
+    def complete(self, ok: bool, detail: str, cycle: int, gains_revision: int = -1) -> None:
+        """`cycle`: the first cycle the outcome holds for; `gains_revision`: the gain set then active."""
+        self.ok, self.detail, self.cycle, self.gains_revision = ok, detail, cycle, gains_revision
         self._done.set()
 
     def wait(self, timeout_s: float) -> bool:

@@ -9,7 +9,12 @@ Two clocks share one interface: `RealClock` sleeps with clock_nanosleep(CLOCK_MO
 TIMER_ABSTIME) so that jitter never accumulates, and `VirtualClock` jumps straight to each
 deadline so tests and soak runs go as fast as the code can. A late wake that has passed later
 deadlines either skips them (the default: the next cycle keeps the grid) or catches up by running
-them back to back; either way the missed periods are counted.
+them back to back; either way the missed periods are counted, and the PID's derivative starts
+afresh after the gap instead of differencing across it.
+
+A fault latches and the loop goes on: every cycle in FAULT reads the device (so the operator sees
+the arm), keeps the output safe and records the cycle, until an explicit reset. A device that is
+gone (HalDisconnected) is not touched again until the daemon has reconnected it (`hal_lost`).
 """
 
 from __future__ import annotations
@@ -25,11 +30,12 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from ufmd.hal import Hal, HalError
+from ufmd.hal import Hal, HalDisconnected, HalError
 from ufmd.inbox import Arm, Command, Disarm, Inbox, Reset, SetGains, SetReference, Start, Stop
 from ufmd.pid import NonFiniteInput, Pid
 from ufmd.reference import Reference
-from ufmd.safety import State, Supervisor, TransitionError
+from ufmd.safety import State, Supervisor, TransitionError, reference_violation
+from ufmd.telemetry import TelemetryRing
 
 OverrunPolicy = Literal["skip", "catch-up"]
 
@@ -102,51 +108,6 @@ class Timebase:
 # -- records -----------------------------------------------------------------------------------
 
 
-class TelemetryRing:
-    """The last `capacity` cycles, in preallocated arrays, written by the loop alone.
-
-    `seq` counts every cycle ever pushed; element i lives at index seq & mask. Readers copy
-    with `since` and learn from the sequence numbers what they missed.
-    """
-
-    FIELDS = ("t_s", "r_rad", "y_rad", "u_volts", "accel_mps2")
-
-    def __init__(self, capacity: int) -> None:
-        size = 1 << max(4, math.ceil(math.log2(max(capacity, 2))))
-        self.capacity = size
-        self._mask = size - 1
-        self.t_s = np.zeros(size)
-        self.r_rad = np.zeros(size)
-        self.y_rad = np.zeros(size)
-        self.u_volts = np.zeros(size)
-        self.accel_mps2 = np.zeros(size)
-        self.state = np.zeros(size, dtype=np.int8)
-        self.seq = 0
-
-    def push(self, t_s: float, r: float, y: float, u: float, accel: float, state: int) -> None:
-        i = self.seq & self._mask
-        self.t_s[i] = t_s
-        self.r_rad[i] = r
-        self.y_rad[i] = y
-        self.u_volts[i] = u
-        self.accel_mps2[i] = accel
-        self.state[i] = state
-        self.seq += 1
-
-    def since(self, first_seq: int) -> dict[str, np.ndarray]:
-        """Copies of the cycles from `first_seq` on that are still in the ring."""
-        end = self.seq
-        start = max(first_seq, end - self.capacity, 0)
-        idx = np.arange(start, end) & self._mask
-        out = {name: getattr(self, name)[idx] for name in self.FIELDS + ("state",)}
-        out["seq"] = np.arange(start, end)
-        overwritten = self.seq - self.capacity  # a writer that lapped us during the copy
-        if overwritten > start:
-            keep = out["seq"] >= overwritten
-            out = {k: v[keep] for k, v in out.items()}
-        return out
-
-
 class LoopStats:
     """Counters and the last `window` wake latencies and compute times (ns)."""
 
@@ -196,6 +157,10 @@ class LoopEvent:
 
 # -- the loop ----------------------------------------------------------------------------------
 
+#: Called on the control thread after every change of state (a fault, a command): new state,
+#: the fault reason ("" when none), the cycle from which it holds.
+TransitionHook = Callable[[State, str, int], None]
+
 
 class ControlLoop:
     def __init__(
@@ -231,10 +196,16 @@ class ControlLoop:
         self._run_start_cycle = 0
         self.last_u = hal.info.safe_volts
         self._safe_volts = hal.info.safe_volts
+        self._hold_on_miss = supervisor.config.miss_policy == "hold"
         self._wake_latency_ns = 0
         self.last_r = math.nan
         self.last_y = math.nan
-        self.slack: Callable[[], None] | None = None  # work for after the write (the bus)
+        self.gains_revision = 0  # counts the gain sets applied since start
+        self.gains_since_cycle = 0  # the cycle the active gains act from
+        self.hal_lost = False  # the device is gone: the loop leaves it alone until reconnected
+        self.hal_errors = 0  # HAL calls that raised, over the run
+        self.on_transition: TransitionHook | None = None
+        self.slack: Callable[[], None] | None = None  # work for after the write (the bus link)
         self.slack_errors = 0
 
     # -- one cycle --------------------------------------------------------------------------
@@ -244,41 +215,66 @@ class ControlLoop:
         self.timebase.now_s = t_s = self.cycle_index * self.period_s
         started = time.perf_counter_ns()
         supervisor = self.supervisor
+        state_before = supervisor.state
         y = accel = r = math.nan
         u = self._safe_volts
-        written = False
-        try:
-            sample = self.hal.read()
-        except HalError as exc:
-            self._fault(f"HAL read failed: {type(exc).__name__}: {exc}")
-        else:
-            y = sample.hub_angle_rad
-            accel = sample.tip_accel_mps2
-            reason = supervisor.check(sample, self.last_u)
-            if reason is not None:
-                self._fault(reason)
-            elif supervisor.state is State.RUNNING:
-                r = self.reference.value((self.cycle_index - self._run_start_cycle) * self.period_s)
-                try:
-                    u = self.pid.update(r, y)
-                    self.hal.write(u)
-                    written = True
-                except NonFiniteInput as exc:
-                    self._fault(str(exc))
-                except HalError as exc:
-                    self._fault(f"HAL write failed: {type(exc).__name__}: {exc}")
-        if not written:
-            u = self._safe_volts
-            self.hal.safe()
+        missed = int(self.hal_lost)
+        drive = False
+        if not self.hal_lost:
+            try:
+                sample = self.hal.read()
+            except HalError as exc:
+                missed = 1
+                self._hal_failed(exc, "read")
+            else:
+                y = sample.hub_angle_rad
+                accel = sample.tip_accel_mps2
+                if supervisor.state is not State.FAULT:
+                    reason = supervisor.check(sample, self.last_u)
+                    if reason is not None:
+                        self._fault(reason)
+            if supervisor.state is State.RUNNING:
+                if missed:
+                    self.pid.resync()
+                    if self._hold_on_miss:  # nothing is sent: the output keeps its value this cycle
+                        u = self.last_u
+                        drive = True
+                else:
+                    r = self.reference.value((self.cycle_index - self._run_start_cycle) * self.period_s)
+                    try:
+                        u = self.pid.update(r, y)
+                        self.hal.write(u)
+                        drive = True
+                    except NonFiniteInput as exc:
+                        self._fault(str(exc))
+                    except HalError as exc:
+                        self._hal_failed(exc, "write")
+            if not drive:
+                u = self._safe_volts
+                self.hal.safe()
         finished = time.perf_counter_ns()
         self.last_u = u
         self.last_r, self.last_y = r, y
         self.stats.record(self._wake_latency_ns, finished - started)
-        self.telemetry.push(t_s, r, y, u, accel, supervisor.state)
+        if supervisor.state is not state_before:
+            self._transition()  # before the sample is in the ring: a reader of the ring knows why
+        self.telemetry.push(t_s, r, y, u, accel, supervisor.state, missed, self.gains_revision)
         self.cycle_index += 1
         self.apply_inbox()
         if self.slack is not None:
             self._run_slack()
+
+    def _hal_failed(self, exc: HalError, call: str) -> None:
+        """A lost sample is a miss, counted against its budget; anything else is a fault."""
+        self.hal_errors += 1
+        if isinstance(exc, HalDisconnected):
+            self.hal_lost = True
+        if self.supervisor.state is State.FAULT:
+            return
+        what = f"HAL {call} failed: {type(exc).__name__}: {exc}"
+        reason = self.supervisor.missed(what) if exc.transient and call == "read" else what
+        if reason is not None:
+            self._fault(reason)
 
     def _run_slack(self) -> None:
         try:
@@ -292,9 +288,15 @@ class ControlLoop:
         """Latch the fault and make the output safe now, in this cycle."""
         first = self.supervisor.state is not State.FAULT
         self.supervisor.latch(reason)
-        self.hal.safe()
+        if not self.hal_lost:
+            self.hal.safe()
         if first:
             self.events.put(LoopEvent(self.cycle_index, "fault", reason))
+
+    def _transition(self) -> None:
+        if self.on_transition is not None:
+            sup = self.supervisor
+            self.on_transition(sup.state, sup.fault_reason, self.cycle_index)
 
     # -- commands (between cycles) ----------------------------------------------------------
 
@@ -307,7 +309,10 @@ class ControlLoop:
     def apply_inbox(self) -> None:
         command = self.inbox.get_nowait()
         while command is not None:
+            state = self.supervisor.state
             self._apply(command)
+            if self.supervisor.state is not state:
+                self._transition()
             command = self.inbox.get_nowait()
 
     def _apply(self, command: Command) -> None:
@@ -315,9 +320,15 @@ class ControlLoop:
         try:
             if isinstance(command, SetGains):
                 self.pid.set_gains(command.gains)
+                self.gains_revision += 1
+                self.gains_since_cycle = self.cycle_index
                 detail = f"gains {command.gains}"
             elif isinstance(command, SetReference):
-                self.reference = command.reference
+                reference = command.reference
+                refused = reference_violation(reference.extent(), reference.name, sup.config)
+                if refused is not None:
+                    raise TransitionError(refused)
+                self.reference = reference
                 self._run_start_cycle = self.cycle_index
                 detail = f"reference {command.reference.name}"
             elif isinstance(command, Arm):
@@ -335,6 +346,8 @@ class ControlLoop:
                 sup.stop()
                 detail = "stopped"
             elif isinstance(command, Reset):
+                if self.hal_lost:
+                    raise TransitionError("reset: the device is disconnected; the daemon reconnects it by itself, reset once it is back")
                 sup.reset()
                 self.pid.reset()
                 detail = "reset"
@@ -344,7 +357,7 @@ class ControlLoop:
             command.reply.complete(False, str(exc), self.cycle_index)
             return
         self.events.put(LoopEvent(self.cycle_index, "command", detail))
-        command.reply.complete(True, detail, self.cycle_index)
+        command.reply.complete(True, detail, self.cycle_index, self.gains_revision)
 
     # -- the fixed-period run ---------------------------------------------------------------
 
@@ -371,6 +384,7 @@ class ControlLoop:
             late = woke - deadline
             self._wake_latency_ns = late  # from the deadline slept to, as cyclictest counts it
             if late >= period_ns:  # the next deadline has passed too: this slot is missed
+                self._late_wake(late)
                 if self.overrun_policy == "skip":
                     missed = late // period_ns
                     if max_cycles is not None:  # never skip past the end of the run
@@ -378,6 +392,7 @@ class ControlLoop:
                     stats.missed_periods += missed
                     self.cycle_index += missed
                     deadline += missed * period_ns
+                    self.pid.resync()
                     if max_cycles is not None and self.cycle_index - first_cycle >= max_cycles:
                         break
                 else:
@@ -388,8 +403,20 @@ class ControlLoop:
                 stats.consecutive_overruns += 1
                 reason = supervisor.check_overruns(stats.consecutive_overruns)
                 if reason is not None:
-                    self._fault(reason)
+                    self._fault_between_cycles(reason)
             else:
                 stats.consecutive_overruns = 0
             if in_slack is not None:
                 in_slack()
+
+    def _late_wake(self, late_ns: int) -> None:
+        reason = self.supervisor.late(late_ns / 1e9)
+        if reason is not None:
+            self._fault_between_cycles(reason)
+
+    def _fault_between_cycles(self, reason: str) -> None:
+        state = self.supervisor.state
+        self._fault(reason)
+        if self.supervisor.state is not state:
+            self.last_u = self._safe_volts
+            self._transition()

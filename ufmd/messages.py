@@ -19,6 +19,8 @@ from typing import Any, Literal, Mapping
 import msgpack
 
 from ufmd.pid import GainBounds, PidGains
+from ufmd.reference import ReferenceConfig
+from ufmd.typed import ConfigError, build
 
 SCHEMA_VERSION = 1
 MAX_TEXT_CHARS = 128
@@ -153,6 +155,19 @@ def parse_command_request(name: str, message: Mapping[str, Any] | None) -> tuple
     if name == "reference" and "kind" not in arguments:
         raise MessageError("reference: missing field kind")
     return arguments, _text(message, "requester")
+
+
+def command_request(name: str, arguments: Mapping[str, Any]) -> dict[str, Any]:
+    """What the bus passes to the control loop for a command: its name and, for `reference`,
+    arguments that make a ReferenceConfig (whether the reference fits the rig's limits is the
+    loop's to judge, the one place that knows the active limits)."""
+    if name != "reference":
+        return {"command": name}
+    try:
+        build(ReferenceConfig, arguments, "reference")
+    except ConfigError as exc:
+        raise MessageError(str(exc)) from None
+    return {"command": name, "reference": dict(arguments)}
 
 
 def command_reply(ok: bool, detail: str, cycle: int, state: str) -> dict[str, Any]:

@@ -194,6 +194,11 @@ class Pid:
         self._integral = bumpless_integral(self.law, self._integral, self._derivative, self._last_error, self.gains, gains)
         self.gains = gains
 
+    def resync(self) -> None:
+        """After a gap in the samples (a missed sample, skipped periods), the next derivative
+        starts afresh rather than differencing across the gap as if one period had passed."""
+        self._previous_x = math.nan
+
     def reset(self) -> None:
         self._integral = 0.0
         self._derivative = 0.0

@@ -35,6 +35,10 @@ class Reference(Protocol):
 
     def segments(self, horizon_s: float) -> tuple[Segment, ...]: ...
 
+    def extent(self) -> tuple[float, float]:
+        """The lowest and highest value the reference ever takes (for the safety limits)."""
+        ...
+
 
 @dataclass(frozen=True)
 class PiecewiseConstant:
@@ -54,6 +58,10 @@ class PiecewiseConstant:
 
     def value(self, t_s: float) -> float:
         return self._levels[bisect.bisect_right(self._times, t_s)]  # type: ignore[attr-defined]
+
+    def extent(self) -> tuple[float, float]:
+        levels = self._levels  # type: ignore[attr-defined]
+        return min(levels), max(levels)
 
     def segments(self, horizon_s: float) -> tuple[Segment, ...]:
         edges = [0.0] + [t for t in self._times if 0.0 < t < horizon_s] + [horizon_s]  # type: ignore[attr-defined]
@@ -88,6 +96,9 @@ class Square:
         sign = 1.0 if phase < 0.5 * self.period_s else -1.0
         return self.offset_rad + sign * self.amplitude_rad
 
+    def extent(self) -> tuple[float, float]:
+        return _around(self.offset_rad, self.amplitude_rad)
+
     def segments(self, horizon_s: float) -> tuple[Segment, ...]:
         half = 0.5 * self.period_s
         count = max(0, math.ceil((horizon_s - self.start_s) / half))
@@ -105,6 +116,13 @@ class Sine:
 
     def value(self, t_s: float) -> float:
         return self.offset_rad + self.amplitude_rad * math.sin(2.0 * math.pi * self.frequency_hz * t_s)
+
+    def extent(self) -> tuple[float, float]:
+        return _around(self.offset_rad, self.amplitude_rad)
+
+
+def _around(offset_rad: float, amplitude_rad: float) -> tuple[float, float]:
+    return offset_rad - abs(amplitude_rad), offset_rad + abs(amplitude_rad)
 
     def segments(self, horizon_s: float) -> tuple[Segment, ...]:
         return ()

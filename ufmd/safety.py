@@ -5,6 +5,13 @@ until an explicit reset, which returns to IDLE; STOPPED is final. Only RUNNING d
 
 `check` runs in the hot path once per cycle: a handful of float comparisons, no allocation on
 the good path. It returns the reason of the first failed check, or None.
+
+Time is the samples' own: a rate check (the jump limit) allows the motion of the time that
+really passed between two samples, so a late wake or a stalled host never reads as a jumping
+encoder. A cycle without a usable sample (a timeout, a damaged frame) is a miss: counted, handled
+by `miss_policy` for that cycle, and a fault only past its budget (so many in a row, or so large a
+share of a window), the way fieldbus watchdogs count lost frames. A device that is gone, an
+encoder that really jumps or sticks, a sample out of range, latch at once.
 """
 
 from __future__ import annotations
@@ -12,6 +19,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 from ufmd.hal import STATUS_ACCEL_SATURATED, STATUS_ENCODER_FAULT, HalInfo, Sample
 
@@ -24,6 +32,9 @@ class State(enum.IntEnum):
     STOPPED = 4
 
 
+MissPolicy = Literal["hold", "safe"]
+
+
 class TransitionError(RuntimeError):
     """A command that the current state does not allow."""
 
@@ -32,29 +43,58 @@ class TransitionError(RuntimeError):
 class SafetyConfig:
     hub_angle_min_rad: float = -1.5
     hub_angle_max_rad: float = 1.5
-    max_hub_speed_rad_s: float = 20.0  # faster than this between two samples is a jump
+    reference_margin_rad: float = 0.2  # a requested reference must stay this far inside the limits
+    max_hub_speed_rad_s: float = 20.0  # faster than this between two samples, by their own times, is a jump
     stale_cycles: int = 3  # the sample time has not advanced for this many cycles
     stuck_cycles: int = 100  # encoder unchanged this long while driving hard ...
     stuck_min_volts: float = 1.0  # ... with at least this output
     max_consecutive_overruns: int = 5
+    max_late_s: float = 0.2  # a wake this late while running: the arm went without control that long
+    miss_policy: MissPolicy = "hold"  # a cycle without a sample: hold the last output, or go safe
+    max_consecutive_misses: int = 5  # cycles in a row without a usable sample
+    miss_window_s: float = 1.0  # ... and the share of such cycles in each window of this length
+    max_miss_fraction: float = 0.1
 
     def __post_init__(self) -> None:
         if not self.hub_angle_min_rad < self.hub_angle_max_rad:
             raise ValueError("hub_angle_min_rad must be below hub_angle_max_rad")
-        for name in ("max_hub_speed_rad_s", "stuck_min_volts"):
+        if not 0 <= self.reference_margin_rad < 0.5 * (self.hub_angle_max_rad - self.hub_angle_min_rad):
+            raise ValueError(f"reference_margin_rad = {self.reference_margin_rad!r}: expected >= 0 and below half the angle range")
+        for name in ("max_hub_speed_rad_s", "stuck_min_volts", "max_late_s", "miss_window_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} = {getattr(self, name)!r}: expected > 0")
-        for name in ("stale_cycles", "stuck_cycles", "max_consecutive_overruns"):
+        for name in ("stale_cycles", "stuck_cycles", "max_consecutive_overruns", "max_consecutive_misses"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} = {getattr(self, name)!r}: expected >= 1")
+        if not 0 <= self.max_miss_fraction < 1:
+            raise ValueError(f"max_miss_fraction = {self.max_miss_fraction!r}: expected 0 <= fraction < 1")
+        if self.miss_policy not in ("hold", "safe"):
+            raise ValueError(f"miss_policy = {self.miss_policy!r}: expected 'hold' or 'safe'")
 
 
-def jump_limit_rad(config: SafetyConfig, encoder_resolution_rad: float, period_s: float) -> float:
-    """The largest change of the hub angle between two samples that is not a jump.
-
-    Two encoder counts of slack, so that quantisation never reads as a jump.
+def jump_limit_rad(config: SafetyConfig, encoder_resolution_rad: float, elapsed_s: float) -> float:
+    """The largest change of the hub angle over `elapsed_s` (between two samples, by their own
+    times) that is not a jump: the fastest the hub can turn, and two encoder counts of slack, so
+    that quantisation never reads as a jump and a late sample is allowed the motion of its delay.
     """
-    return config.max_hub_speed_rad_s * period_s + 2.0 * encoder_resolution_rad
+    return config.max_hub_speed_rad_s * max(elapsed_s, 0.0) + 2.0 * encoder_resolution_rad
+
+
+def reference_violation(extent_rad: tuple[float, float], name: str, config: SafetyConfig) -> str | None:
+    """Why a reference that spans `extent_rad` may not be run (None if it may): it must stay
+    `reference_margin_rad` inside the hub angle limits, room for the overshoot of tracking it."""
+    lo = config.hub_angle_min_rad + config.reference_margin_rad
+    hi = config.hub_angle_max_rad - config.reference_margin_rad
+    low, high = extent_rad
+    if not (math.isfinite(low) and math.isfinite(high)):
+        return f"reference {name} is not finite"
+    if low < lo or high > hi:
+        return (
+            f"reference {name} spans [{low:.4g}, {high:.4g}] rad, outside [{lo:.4g}, {hi:.4g}] rad "
+            f"(the hub angle limits [{config.hub_angle_min_rad:g}, {config.hub_angle_max_rad:g}] rad "
+            f"less a margin of {config.reference_margin_rad:g} rad)"
+        )
+    return None
 
 
 class Supervisor:
@@ -63,9 +103,13 @@ class Supervisor:
         self.state = State.IDLE
         self.fault_reason = ""
         self.fault_count = 0
+        self.misses = 0  # cycles without a usable sample, over the whole run
+        self.late_wakes = 0  # wakes a period or more late, over the whole run
         self._lo, self._hi = config.hub_angle_min_rad, config.hub_angle_max_rad
-        self._max_step = jump_limit_rad(config, info.encoder_resolution_rad, period_s)
+        self._resolution = info.encoder_resolution_rad
         self._accel_lo, self._accel_hi = info.accel_range_mps2
+        self._window_cycles = max(1, round(config.miss_window_s / period_s))
+        self._window_budget = int(config.max_miss_fraction * self._window_cycles)
         self._forget_history()
 
     def _forget_history(self) -> None:
@@ -73,10 +117,15 @@ class Supervisor:
         self._last_t = math.nan
         self._stale = 0
         self._unchanged = 0
+        self._consecutive_misses = 0
+        self._window_seen = 0
+        self._window_misses = 0
 
-    # -- per-cycle checks -------------------------------------------------------------------
+    # -- per-cycle checks: exactly one of `check` and `missed` per cycle --------------------
 
     def check(self, sample: Sample, last_output_volts: float) -> str | None:
+        """The reason the sample shows a fault, or None."""
+        self._count_cycle(missed=False)
         angle = sample.hub_angle_rad
         accel = sample.tip_accel_mps2
         if not math.isfinite(angle):
@@ -89,11 +138,16 @@ class Supervisor:
             return f"accelerometer saturated ({accel:.3g} m/s^2)"
         if not (self._lo <= angle <= self._hi):
             return f"hub angle {angle:.4f} rad outside [{self._lo}, {self._hi}] rad"
-        previous = self._last_angle
+        previous, previous_t = self._last_angle, self._last_t
         self._last_angle = angle
         if previous == previous:  # not NaN: there is a previous sample
-            if abs(angle - previous) > self._max_step:
-                return f"hub angle jumped {angle - previous:+.4f} rad in one cycle (limit {self._max_step:.4f})"
+            elapsed_s = sample.t_s - previous_t
+            limit = jump_limit_rad(self.config, self._resolution, elapsed_s)
+            if abs(angle - previous) > limit:
+                return (
+                    f"hub angle jumped {angle - previous:+.4f} rad in {elapsed_s * 1e3:.3g} ms "
+                    f"(limit {limit:.4f} rad at {self.config.max_hub_speed_rad_s:g} rad/s)"
+                )
             if angle == previous and abs(last_output_volts) >= self.config.stuck_min_volts:
                 self._unchanged += 1
                 if self._unchanged >= self.config.stuck_cycles:
@@ -103,13 +157,46 @@ class Supervisor:
                     )
             else:
                 self._unchanged = 0
-        if sample.t_s == self._last_t:
+        if sample.t_s <= previous_t:
             self._stale += 1
             if self._stale >= self.config.stale_cycles:
-                return f"sample stale: time {sample.t_s} s unchanged for {self._stale} cycles"
+                return f"sample stale: time {sample.t_s} s not advancing for {self._stale} cycles"
         else:
             self._stale = 0
             self._last_t = sample.t_s
+        return None
+
+    def missed(self, why: str) -> str | None:
+        """Count a cycle without a usable sample (`why`: the HAL's error); the reason once the
+        misses exceed their budget, else None."""
+        self.misses += 1
+        self._consecutive_misses += 1
+        self._count_cycle(missed=True)
+        limit = self.config.max_consecutive_misses
+        if self._consecutive_misses >= limit:
+            return f"{self._consecutive_misses} cycles in a row without a sample (budget {limit}); last: {why}"
+        if self._window_misses > self._window_budget:
+            return (
+                f"{self._window_misses} of the last {self._window_seen} cycles without a sample (budget "
+                f"{self.config.max_miss_fraction:.0%} of {self.config.miss_window_s:g} s); last: {why}"
+            )
+        return None
+
+    def _count_cycle(self, missed: bool) -> None:
+        if self._window_seen >= self._window_cycles:
+            self._window_seen = self._window_misses = 0
+        self._window_seen += 1
+        if missed:
+            self._window_misses += 1
+        else:
+            self._consecutive_misses = 0
+
+    def late(self, late_s: float) -> str | None:
+        """Count a wake a period or more late; the reason when it left the arm without control
+        (while running) for longer than the budget, else None."""
+        self.late_wakes += 1
+        if self.state is State.RUNNING and late_s > self.config.max_late_s:
+            return f"the loop woke {late_s * 1e3:.0f} ms late: no control for longer than {self.config.max_late_s * 1e3:g} ms"
         return None
 
     def check_overruns(self, consecutive_overruns: int) -> str | None:

@@ -1,8 +1,14 @@
-"""Persistence off the hot path: the active gains (written atomically) and the audit log.
+"""Persistence off the hot path: the active gains (written atomically), the audit log, and the
+record of how the last run ended.
 
 The control thread never touches a file: it hands work to `IoWorker`, one thread with a bounded
 queue that does I/O and nothing else, and drains whatever has queued up before each fsync so a
 flood of requests costs one fsync per batch, not one per line.
+
+The run record (`run.json`) is what keeps a restart from moving the arm: it says "running" from
+start-up until the daemon ends, and how it ended once it does. A start that finds "running" (the
+last run was killed, crashed, or the power went) or an end in FAULT comes up IDLE whatever
+`autostart` says, and says why.
 """
 
 from __future__ import annotations
@@ -23,7 +29,9 @@ log = logging.getLogger("ufmd.store")
 
 GAINS_FILE = "gains.json"
 AUDIT_FILE = "audit.jsonl"
+RUN_FILE = "run.json"
 GAINS_SCHEMA = 1
+RUN_SCHEMA = 1
 
 
 def write_atomically(path: Path, data: bytes) -> None:
@@ -47,13 +55,23 @@ class LoadedGains:
     problem: str  # why the file was not used ("" when it was, or when there is none)
 
 
+@dataclass(frozen=True)
+class LastEnd:
+    """How the previous run ended, as its run record says."""
+
+    clean: bool  # a stop that was asked for, with no fault latched: the arm may start by itself
+    text: str  # for the log and the status: what happened
+
+
 class StateStore:
-    """The state directory: gains.json and audit.jsonl."""
+    """The state directory: gains.json, audit.jsonl and run.json."""
 
     def __init__(self, state_dir: Path) -> None:
         self.state_dir = Path(state_dir)
         self.gains_path = self.state_dir / GAINS_FILE
         self.audit_path = self.state_dir / AUDIT_FILE
+        self.run_path = self.state_dir / RUN_FILE
+        self._started: dict[str, Any] = {}
 
     def prepare(self) -> None:
         self.state_dir.mkdir(parents=True, exist_ok=True)
@@ -78,6 +96,34 @@ class StateStore:
         record = {"v": GAINS_SCHEMA, "kp": gains.kp, "ki": gains.ki, "kd": gains.kd, "cycle": cycle,
                   "saved_unix_s": time.time()}
         write_atomically(self.gains_path, (json.dumps(record) + "\n").encode())
+
+    def last_end(self) -> LastEnd:
+        path = self.run_path
+        if not path.exists():
+            return LastEnd(True, "no earlier run recorded")
+        try:
+            data = json.loads(path.read_text())
+            if not isinstance(data, dict) or data.get("v") != RUN_SCHEMA:
+                raise ValueError(f"expected a map with v = {RUN_SCHEMA}")
+            end, pid, started = data["end"], data.get("pid"), data.get("started_unix_s")
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            return LastEnd(False, f"{path} is unreadable ({type(exc).__name__}: {exc}): the last end is unknown")
+        when = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(started)) if isinstance(started, (int, float)) else "?"
+        if end == "running":
+            return LastEnd(False, f"the last run (pid {pid}, started {when}) did not end: killed, crashed or power lost")
+        if end == "clean":
+            return LastEnd(True, f"the last run (pid {pid}, started {when}) ended cleanly")
+        return LastEnd(False, f"the last run (pid {pid}, started {when}) ended {end}: {data.get('reason', '')}")
+
+    def record_start(self) -> None:
+        """Say "running" before anything can move; `record_end` says how it ended."""
+        self._started = {"v": RUN_SCHEMA, "pid": os.getpid(), "started_unix_s": time.time()}
+        write_atomically(self.run_path, (json.dumps({**self._started, "end": "running"}) + "\n").encode())
+
+    def record_end(self, end: str, reason: str = "") -> None:
+        """`end`: "clean", or how else it ended ("in FAULT", "with an error")."""
+        record = {**self._started, "end": end, "reason": reason, "ended_unix_s": time.time()}
+        write_atomically(self.run_path, (json.dumps(record) + "\n").encode())
 
     def append_audit(self, records: list[dict[str, Any]]) -> None:
         lines = "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in records)
@@ -104,6 +150,46 @@ def write_recording(path: Path, columns: dict[str, Any], header: str) -> int:
     os.replace(tmp, path)
     log.info("%s: %d samples recorded (%s)", path, len(table), header)
     return len(table)
+
+
+class Recorder:
+    """Every cycle of a run on disk, however long the run: the ring is drained off the hot path
+    (by the daemon's main thread, or between cycles in virtual time) into a spool of raw float64
+    rows, one write per drain, and the spool becomes the CSV when the run ends."""
+
+    def __init__(self, path: Path, ring: Any) -> None:
+        self.path = Path(path)
+        self.ring = ring
+        self.next_seq = ring.seq
+        self.lost = 0
+        self._spool_path = self.path.with_name(f".{self.path.name}.spool")
+        self._spool = open(self._spool_path, "wb")
+
+    def drain(self) -> None:
+        import numpy as np
+
+        batch = self.ring.since(self.next_seq)
+        seqs = batch["seq"]
+        if len(seqs) == 0:
+            return
+        self.lost += int(seqs[0]) - self.next_seq
+        self.next_seq = int(seqs[-1]) + 1
+        np.column_stack([batch[name].astype(float) for name in RECORD_COLUMNS]).tofile(self._spool)
+
+    def drain_when_half_full(self) -> None:
+        if self.ring.seq - self.next_seq >= self.ring.capacity // 2:
+            self.drain()
+
+    def finish(self, header: str) -> tuple[int, int]:
+        """Write the CSV; the number of rows and of samples lost (the ring lapped a drain)."""
+        import numpy as np
+
+        self.drain()
+        self._spool.close()
+        rows = np.fromfile(self._spool_path, dtype=float).reshape(-1, len(RECORD_COLUMNS))
+        self._spool_path.unlink()
+        count = write_recording(self.path, {name: rows[:, i] for i, name in enumerate(RECORD_COLUMNS)}, header)
+        return count, self.lost
 
 
 class IoWorker:

@@ -1,0 +1,233 @@
+"""The control process's end of the Zenoh interface: the bus runs in a process of its own, and
+this module is all the control process knows of it.
+
+Why a process (DESIGN.md, "Threads and the GIL"): Zenoh's threads, the decoding of requests,
+the encoding of telemetry and the prediction of what requested gains will do all run Python or
+take the GIL; in another process none of them can hold the control thread off. The control
+process holds no Zenoh at all. What crosses over:
+
+- telemetry: the loop's ring, in shared memory (ufmd.telemetry), read by the bus process;
+- requests (already validated there) and their replies: the link (ufmd.link), drained without
+  blocking by the control thread in its slack, after the write, so every change lands at a cycle
+  boundary and its reply names that cycle;
+- state changes (a fault, a command) the moment they happen, and a status snapshot every
+  status interval.
+
+The bus process is spawned (not forked: a Zenoh session does not survive a fork, and the child
+should hold nothing of ours), gets the daemon's configuration in its first message, and exits
+when the link closes. If it dies, the daemon starts a new one; the loop never waits for it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import subprocess
+import sys
+import time
+from typing import Any, Callable
+
+from ufmd.inbox import Arm, Command, Disarm, Reset, SetGains, SetReference, Start, Stop
+from ufmd.link import Link, LinkClosed
+from ufmd.loop import ControlLoop
+from ufmd.pid import PidGains
+from ufmd.reference import ReferenceConfig
+from ufmd.safety import State
+from ufmd.telemetry import SharedRing
+from ufmd.typed import ConfigError, build
+
+log = logging.getLogger("ufmd.bus")
+
+_COMMANDS: dict[str, type[Command]] = {"arm": Arm, "start": Start, "disarm": Disarm, "stop": Stop, "reset": Reset}
+START_TIMEOUT_S = 20.0  # the bus process's start-up: Python, Zenoh, the session and its keys
+
+
+class BusLink:
+    """Requests in, replies and state out; `poll` is the loop's slack task."""
+
+    def __init__(
+        self,
+        loop: ControlLoop,
+        requests_per_cycle: int,
+        save_gains: Callable[[PidGains, int], None] | None = None,
+    ) -> None:
+        self.loop = loop
+        self.requests_per_cycle = requests_per_cycle
+        self._save_gains = save_gains
+        self.link: Link | None = None
+        self._pending: list[tuple[Any, Command]] = []
+        self.bad_requests = 0
+        self.lost_links = 0
+        loop.on_transition = self._on_transition
+
+    def attach(self, link: Link | None) -> None:
+        self.link = link
+
+    # -- the control thread ---------------------------------------------------------------
+
+    def poll(self) -> None:
+        link = self.link
+        if link is None:
+            return
+        try:
+            for _ in range(self.requests_per_cycle):
+                message = link.receive_nowait()
+                if message is None:
+                    break
+                self._request(message)
+            if self._pending:
+                self.loop.apply_inbox()  # a cycle boundary: apply now, answer now
+                self._answer(link)
+        except LinkClosed:
+            self._lost(link)
+
+    def _request(self, message: dict[str, Any]) -> None:
+        if message.get("kind") != "request":
+            return
+        try:
+            command = self._command(message)
+        except (ConfigError, ValueError, KeyError, TypeError) as exc:  # the bus validated it: a bug, or a foreign peer
+            self.bad_requests += 1
+            self._send({"kind": "reply", "id": message.get("id"), "ok": False, "detail": f"bad request: {exc}",
+                        "cycle": self.loop.cycle_index, "state": self.loop.supervisor.state.name})
+            return
+        self.loop.inbox.put(command)
+        self._pending.append((message.get("id"), command))
+
+    @staticmethod
+    def _command(message: dict[str, Any]) -> Command:
+        name = message["command"]
+        if name == "gains":
+            return SetGains(build(PidGains, message["gains"], "gains"))
+        if name == "reference":
+            return SetReference(build(ReferenceConfig, message["reference"], "reference").build())
+        return _COMMANDS[name]()
+
+    def _answer(self, link: Link) -> None:
+        still = []
+        for request_id, command in self._pending:
+            reply = command.reply
+            if not reply.wait(0):
+                still.append((request_id, command))
+                continue
+            if reply.ok and isinstance(command, SetGains) and self._save_gains is not None:
+                self._save_gains(command.gains, reply.cycle)
+            link.send({
+                "kind": "reply", "id": request_id, "ok": reply.ok, "detail": reply.detail, "cycle": reply.cycle,
+                "gains_revision": reply.gains_revision, "state": self.loop.supervisor.state.name,
+                "reference": self.loop.reference.name,
+            })
+        self._pending = still
+
+    def _on_transition(self, state: State, reason: str, cycle: int) -> None:
+        self._send({"kind": "state", "state": state.name, "fault": reason, "cycle": cycle,
+                    "fault_count": self.loop.supervisor.fault_count})
+
+    def _send(self, message: dict[str, Any]) -> None:
+        link = self.link
+        if link is None:
+            return
+        try:
+            link.send(message)
+        except LinkClosed:
+            self._lost(link)
+
+    def _lost(self, link: Link) -> None:
+        if self.link is link:
+            self.link = None
+            self.lost_links += 1
+
+    # -- the daemon's main thread ---------------------------------------------------------
+
+    def send_status(self, snapshot: dict[str, Any]) -> None:
+        self._send({"kind": "status", **snapshot})
+
+    def close(self) -> None:
+        """Answer what waits (the daemon is stopping) and say goodbye."""
+        for request_id, _ in self._pending:
+            self._send({"kind": "reply", "id": request_id, "ok": False, "detail": "the daemon is stopping",
+                        "cycle": self.loop.cycle_index, "state": self.loop.supervisor.state.name})
+        self._pending = []
+        self._send({"kind": "bye"})
+
+
+def loop_status(loop: ControlLoop) -> dict[str, Any]:
+    """What the loop can say of itself, for the status message (the bus adds its own part)."""
+    sup = loop.supervisor
+    stats = loop.stats
+    window = max(1, round(1.0 / loop.period_s))
+    percentiles = {k: (v if v == v else None) for k, v in stats.percentiles_us(window).items()}
+    return {
+        "state": sup.state.name,
+        "fault": sup.fault_reason,
+        "fault_count": sup.fault_count,
+        "cycle": loop.cycle_index,
+        "t_s": loop.timebase.now_s,
+        "period_s": loop.period_s,
+        "reference": loop.reference.name,
+        "gains": dataclasses.asdict(loop.pid.gains),
+        "gains_revision": loop.gains_revision,
+        "gains_since_cycle": loop.gains_since_cycle,
+        "hal_lost": loop.hal_lost,
+        "loop": {
+            "cycles": stats.cycles, "overruns": stats.overruns, "missed_periods": stats.missed_periods,
+            "late_wakes": sup.late_wakes, "misses": sup.misses, "hal_errors": loop.hal_errors, **percentiles,
+        },
+    }
+
+
+class BusProcess:
+    """The bus process: started with the daemon's setup, watched, restarted, stopped."""
+
+    def __init__(self, setup: dict[str, Any], ring: SharedRing) -> None:
+        self.setup = setup
+        self.ring = ring
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.link: Link | None = None
+        self.where = ""
+        self.starts = 0
+
+    def start(self, timeout_s: float = START_TIMEOUT_S) -> Link:
+        """Spawn it and wait until its Zenoh session is open and its keys declared."""
+        link, theirs = Link.pair()
+        command = [sys.executable, "-m", "ufmd.bus_process", "--link-fd", str(theirs.fileno()),
+                   "--ring-fd", str(self.ring.fd), "--ring-capacity", str(self.ring.ring.capacity)]
+        self.proc = subprocess.Popen(command, pass_fds=(theirs.fileno(), self.ring.fd), stdin=subprocess.DEVNULL)
+        theirs.close()
+        self.starts += 1
+        link.send({"kind": "setup", **self.setup})
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                answer = link.receive(min(0.1, max(0.0, deadline - time.monotonic())))
+            except LinkClosed:
+                answer = {"kind": "failed", "reason": f"the bus process exited with status {self.proc.wait()}"}
+            if answer is not None and answer["kind"] in ("ready", "failed"):
+                break
+            if time.monotonic() >= deadline:
+                answer = {"kind": "failed", "reason": f"the bus process did not come up within {timeout_s:g} s"}
+                break
+        if answer["kind"] == "failed":
+            self.stop(timeout_s=2.0)
+            link.close()
+            raise ConfigError(answer["reason"])
+        self.where = answer["where"]
+        self.link = link
+        return link
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Wait for it to leave (it does once the link says bye or closes); kill it if it hangs."""
+        if self.link is not None:
+            self.link.close()
+            self.link = None
+        if self.proc is None:
+            return
+        try:
+            self.proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            log.error("the bus process did not exit within %g s; killing it", timeout_s)
+            self.proc.kill()
+            self.proc.wait()

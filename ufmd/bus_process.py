@@ -1,0 +1,94 @@
+"""The bus process: `python -m ufmd.bus_process`, started by the daemon (ufmd.bus_link), never
+by hand. It opens the Zenoh session, declares the daemon's keys, serves them (ufmd.bus) and
+exits when the daemon says goodbye or its end of the link closes (the daemon is gone).
+
+It ignores SIGINT and SIGTERM: Ctrl-C at a terminal and `systemctl stop` signal the whole
+process group, and the daemon, not this process, decides when the bus goes (after the output is
+safe, with its last replies sent).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+
+import zenoh
+
+from ufmd import config as config_mod
+from ufmd.bus import Bus, session_config
+from ufmd.link import Link, LinkClosed
+from ufmd.predict import PredictionWorker, TripPredictor
+from ufmd.store import IoWorker, StateStore
+from ufmd.telemetry import attach
+
+log = logging.getLogger("ufmd.bus")
+
+SETUP_TIMEOUT_S = 10.0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="ufmd.bus_process", description=__doc__)
+    parser.add_argument("--link-fd", type=int, required=True)
+    parser.add_argument("--ring-fd", type=int, required=True)
+    parser.add_argument("--ring-capacity", type=int, required=True)
+    args = parser.parse_args(argv)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    link = Link.from_fd(args.link_fd)
+    setup = link.receive(SETUP_TIMEOUT_S)
+    if setup is None or setup["kind"] != "setup":
+        log.error("no setup from the daemon within %g s", SETUP_TIMEOUT_S)
+        return 1
+    try:
+        return serve(link, setup, attach(args.ring_fd, args.ring_capacity))
+    except LinkClosed:
+        return 0
+
+
+def serve(link: Link, setup: dict, ring) -> int:
+    config = config_mod.from_data(setup["config"], setup["source"])
+    bus_config = config.bus
+    where = bus_config.zenoh_config or ", ".join(bus_config.listen)
+    try:
+        session = zenoh.open(session_config("peer", listen=bus_config.listen, config_file=bus_config.zenoh_config))
+    except Exception as exc:  # zenoh raises one exception type for every reason
+        link.send({"kind": "failed", "reason": f"{config.source}: [bus] cannot open the Zenoh session ({where}): {exc}"})
+        return 1
+    audit = IoWorker(StateStore(Path(setup["state_dir"]))) if setup["state_dir"] else None
+    predictions = PredictionWorker(TripPredictor(config)) if setup["predict"] else None
+    bus = Bus(bus_config, session, link, ring, config.gain_bounds, setup["status"], audit, predictions)
+    try:
+        for worker in (audit, predictions):
+            if worker is not None:
+                worker.start()
+        bus.declare()
+        link.send({"kind": "ready", "where": where})
+        while not bus.stopped:
+            bus.step()
+    except LinkClosed:
+        pass
+    finally:
+        bus.close()
+        close_session(session)
+        for worker in (predictions, audit):
+            if worker is not None:
+                worker.close()
+    return 0
+
+
+def close_session(session: zenoh.Session, timeout_s: float = 5.0) -> None:
+    """Close in a helper thread and wait a bounded time: a stuck close must not hang the exit."""
+    closer = threading.Thread(target=session.close, name="ufmd-zenoh-close", daemon=True)
+    closer.start()
+    closer.join(timeout_s)
+    if closer.is_alive():
+        log.error("the Zenoh session did not close within %.0f s; exiting anyway", timeout_s)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
