@@ -296,9 +296,11 @@ class DaqHal(Hal):
         if status & _ERROR_BITS:
             raise self._device_error(status)
         if reply.command_seq != self._output_seq:
+            sent = self._output_seq
+            self._output_seq = reply.command_seq  # count on from what the device has: the lost one never arrived
             raise SequenceGap(
                 f"{self.label}: the device applied output frame {reply.command_seq} last, the host "
-                f"sent {self._output_seq}: an output frame was lost"
+                f"sent {sent}: an output frame was lost"
             )
         if self._driving and status & DEV_OUTPUT_SAFE:
             raise HalWriteError(f"{self.label}: the device holds its output safe although commanded")

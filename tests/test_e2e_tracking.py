@@ -67,7 +67,7 @@ def test_the_daemon_in_a_subprocess_on_the_serial_board_tracks_like_the_simulate
     assert result.returncode == 0, result.stderr
     assert "ufmd: serial rig" in result.stdout
     _assert_same_tracking(printed_segments(result.stdout), simulated_rig)
-    assert device.daq.reads == round(DURATION_S / 0.01)
+    assert device.daq.reads == round(DURATION_S / 0.01) + 1  # and one read that confirms the output safe
 
 
 def test_the_daemon_on_the_can_node_tracks_like_the_simulated_rig(simulated_rig):
@@ -78,7 +78,7 @@ def test_the_daemon_on_the_can_node_tracks_like_the_simulated_rig(simulated_rig)
         wait_until(lambda: device.daq.output_is_safe, 2.0, "the node's output is safe after the daemon's exit")
     assert "ufmd: can rig" in out.getvalue()
     _assert_same_tracking(printed_segments(out.getvalue()), simulated_rig)
-    assert device.daq.reads == round(DURATION_S / 0.01)
+    assert device.daq.reads == round(DURATION_S / 0.01) + 1  # and one read that confirms the output safe
 
 
 def _trajectory(config: Config, cycles: int) -> dict[str, np.ndarray]:

@@ -76,7 +76,7 @@ def test_real_clock_sleeps_to_absolute_deadlines():
 def test_telemetry_ring_wraps_and_reports_sequence_numbers():
     ring = TelemetryRing(16)
     for i in range(40):
-        ring.push(i * 0.01, 0.0, float(i), 0.0, 0.0, 2)
+        ring.push(i * 0.01, 0.0, float(i), 0.0, 0.0, 2, 0, 0)
     got = ring.since(0)
     assert list(got["seq"]) == list(range(24, 40))
     assert list(got["y_rad"]) == [float(i) for i in range(24, 40)]

@@ -37,7 +37,6 @@ def run_until_fault(system, limit: int) -> int:
 @pytest.mark.parametrize(
     "inject, match",
     [
-        (lambda f: f.read_timeout(), "HAL read failed: HalTimeout"),
         (lambda f: f.dac_write_failure(), "HAL write failed: HalWriteError"),
         (lambda f: f.encoder_jump(0.5), "hub angle jumped"),
         (lambda f: f.accel_non_finite(), "tip acceleration not finite"),
@@ -78,7 +77,7 @@ def test_a_stuck_encoder_is_caught_after_the_configured_cycles():
 
 
 def test_leaving_the_angle_limits_is_a_fault():
-    system = sim_system(safety=SafetyConfig(hub_angle_min_rad=-0.2, hub_angle_max_rad=0.2))
+    system = sim_system(safety=SafetyConfig(hub_angle_min_rad=-0.2, hub_angle_max_rad=0.2, reference_margin_rad=0.0))
     run_until_fault(system, 500)
     assert_faulted_this_cycle(system, "outside [-0.2, 0.2] rad")
 
@@ -111,7 +110,7 @@ def test_consecutive_overruns_beyond_the_budget_are_a_fault():
 def test_a_fault_stays_latched_until_reset_even_when_its_cause_is_gone():
     system = sim_system()
     run_cycles(system.loop, 150)
-    system.hal.faults.read_timeout()
+    system.hal.faults.dac_write_failure()
     system.loop.cycle()
     system.hal.faults.clear()
     run_cycles(system.loop, 50)
@@ -119,7 +118,7 @@ def test_a_fault_stays_latched_until_reset_even_when_its_cause_is_gone():
     assert system.hal.output_is_safe
     refused = system.loop.inbox.put(Arm())
     system.loop.cycle()
-    assert not refused.ok and "FAULT" in refused.detail and "HalTimeout" in refused.detail
+    assert not refused.ok and "FAULT" in refused.detail and "HalWriteError" in refused.detail
     for command in (Reset(), Arm(), Start()):
         reply = system.loop.inbox.put(command)
         system.loop.cycle()

@@ -1,0 +1,222 @@
+"""Time and budgets: a slow host is counted, never read as a broken sensor; a lost sample is a
+miss, handled by its policy for one cycle and a fault only past its budget; what is really
+broken still latches, and the daemon's loop goes on in FAULT with the output safe."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from rig import run_cycles, sim_system
+from ufmd.config import LoopConfig
+from ufmd.hal import HalDisconnected
+from ufmd.inbox import Reset, SetReference
+from ufmd.loop import VirtualClock
+from ufmd.reference import step
+from ufmd.safety import SafetyConfig, State
+
+KHZ = LoopConfig(period_s=0.001)
+
+
+def last(system, n: int) -> dict:
+    ring = system.loop.telemetry
+    return ring.since(ring.seq - n)
+
+
+def test_one_lost_sample_holds_the_output_for_that_cycle_and_is_counted():
+    system = sim_system()
+    run_cycles(system.loop, 150)
+    system.hal.faults.read_timeout()
+    system.loop.cycle()
+    system.hal.faults.clear()
+    run_cycles(system.loop, 5)
+    loop = system.loop
+    assert loop.supervisor.state is State.RUNNING
+    assert loop.supervisor.misses == 1
+    cycles = last(system, 7)
+    assert list(cycles["missed"]) == [0, 1, 0, 0, 0, 0, 0]
+    assert cycles["u_volts"][1] == cycles["u_volts"][0] != 0.0  # held, not safe
+    assert np.isnan(cycles["y_rad"][1])
+
+
+def test_with_the_safe_policy_a_lost_sample_makes_that_cycle_safe():
+    system = sim_system(safety=SafetyConfig(miss_policy="safe"))
+    run_cycles(system.loop, 150)
+    system.hal.faults.read_timeout()
+    system.loop.cycle()
+    assert system.hal.output_is_safe
+    system.hal.faults.clear()
+    system.loop.cycle()
+    assert system.loop.supervisor.state is State.RUNNING and not system.hal.output_is_safe
+
+
+def test_lost_samples_in_a_row_beyond_the_budget_are_a_fault_in_the_stated_cycle():
+    system = sim_system(safety=SafetyConfig(max_consecutive_misses=4))
+    run_cycles(system.loop, 150)
+    system.hal.faults.read_timeout()
+    for n in range(1, 10):
+        system.loop.cycle()
+        if system.loop.supervisor.state is State.FAULT:
+            break
+    assert n == 4
+    reason = system.loop.supervisor.fault_reason
+    assert "4 cycles in a row without a sample (budget 4)" in reason and "HalTimeout" in reason
+    assert system.hal.output_is_safe and last(system, 1)["u_volts"][0] == 0.0
+
+
+def test_too_large_a_share_of_lost_samples_in_a_window_is_a_fault():
+    system = sim_system(safety=SafetyConfig(miss_window_s=1.0, max_miss_fraction=0.1))  # 10 of 100 cycles
+    loop, faults = system.loop, system.hal.faults
+    run_cycles(loop, 100)  # one whole window, clean
+    for n in range(1, 100):
+        if n % 3 == 0:
+            faults.read_timeout()
+        loop.cycle()
+        faults.clear()
+        if loop.supervisor.state is State.FAULT:
+            break
+    assert loop.supervisor.state is State.FAULT
+    assert n == 33  # the 11th miss of the window
+    assert "11 of the last 33 cycles without a sample" in loop.supervisor.fault_reason
+
+
+def stall_at(system, clock: VirtualClock, cycle: int, seconds: float) -> None:
+    """Make the read of `cycle` take `seconds`, so that the next wake comes that late."""
+    read = system.hal.read
+    done = []
+
+    def stalling_read():
+        if system.loop.cycle_index == cycle and not done:
+            done.append(True)
+            clock.advance(round(seconds * 1e9))
+        return read()
+
+    system.hal.read = stalling_read
+
+
+@pytest.mark.parametrize("stall_s", [0.02, 0.05, 0.08])
+def test_a_stalled_host_is_counted_not_read_as_a_jumping_encoder(stall_s):
+    """At 1 kHz, in the middle of the first step (the hub turning at about 1 rad/s), the loop
+    is held off for 20 to 80 ms: the hub moves on meanwhile, and nothing faults."""
+    system = sim_system(loop=KHZ)
+    clock = VirtualClock()
+    stall_at(system, clock, 1030, stall_s)
+    system.loop.run(clock, lambda: False, max_cycles=1500)
+    loop = system.loop
+    assert loop.supervisor.state is State.RUNNING, loop.supervisor.fault_reason
+    assert loop.supervisor.late_wakes == 1
+    assert loop.stats.missed_periods == round(stall_s / 0.001) - 1
+    t = loop.telemetry.since(0)
+    moved = np.abs(np.diff(t["y_rad"])).max()
+    assert moved > 20 * 0.001 * 0.5  # the hub did move across the gap: the old one-period limit would have tripped
+
+
+def output_jump_across_a_stall(resync: bool) -> float:
+    system = sim_system(loop=KHZ)
+    if not resync:
+        system.loop.pid.resync = lambda: None
+    clock = VirtualClock()
+    stall_at(system, clock, 1030, 0.08)
+    system.loop.run(clock, lambda: False, max_cycles=1200)
+    t = system.loop.telemetry.since(0)
+    gap = int(np.argmax(np.diff(t["t_s"]))) + 1  # the first cycle after the stall
+    return abs(t["u_volts"][gap] - t["u_volts"][gap - 1])
+
+
+def test_no_derivative_kick_after_a_stall():
+    """The derivative starts afresh after the gap: without that, the 80 ms of motion would be
+    differenced as if one period had passed (a kick of volts)."""
+    assert output_jump_across_a_stall(resync=True) < 0.6
+    assert output_jump_across_a_stall(resync=False) > 2.0
+
+
+def test_a_stall_longer_than_the_budget_while_running_is_a_fault():
+    system = sim_system(loop=KHZ, safety=SafetyConfig(max_late_s=0.1))
+    clock = VirtualClock()
+    stall_at(system, clock, 1030, 0.25)
+    system.loop.run(clock, lambda: system.loop.supervisor.state is State.FAULT, max_cycles=1500)
+    assert system.loop.supervisor.state is State.FAULT
+    assert re.search(r"woke 2[45]\d ms late: no control for longer than 100 ms", system.loop.supervisor.fault_reason)
+    assert system.hal.output_is_safe
+
+
+def test_a_real_jump_after_a_stall_still_latches_in_its_cycle():
+    system = sim_system(loop=KHZ)
+    clock = VirtualClock()
+    stall_at(system, clock, 1030, 0.05)
+    read = system.hal.read
+
+    def jump_after_the_stall():
+        if system.loop.cycle_index == 1080:  # the first cycle after the stall: 50 ms have passed
+            system.hal.faults.encoder_jump(1.2)  # more than 20 rad/s for 50 ms allows
+        return read()
+
+    system.hal.read = jump_after_the_stall
+    system.loop.run(clock, lambda: system.loop.supervisor.state is State.FAULT, max_cycles=1500)
+    assert "hub angle jumped" in system.loop.supervisor.fault_reason
+    assert system.loop.cycle_index == 1081
+
+
+def test_a_gone_device_latches_at_once_and_is_left_alone_until_reconnected():
+    system = sim_system()
+    loop = system.loop
+    run_cycles(loop, 150)
+    calls = []
+    system.hal.read = lambda: calls.append("read") or (_ for _ in ()).throw(HalDisconnected("sim: unplugged"))
+    loop.cycle()
+    assert loop.supervisor.state is State.FAULT and "HalDisconnected: sim: unplugged" in loop.supervisor.fault_reason
+    assert loop.hal_lost and system.hal.output_is_safe
+    run_cycles(loop, 20)
+    assert calls == ["read"]  # not touched again
+    reply = loop.inbox.put(Reset())
+    loop.cycle()
+    assert not reply.ok and "disconnected" in reply.detail
+    assert loop.telemetry.since(loop.telemetry.seq - 1)["missed"][0] == 1
+
+
+def test_in_fault_the_loop_goes_on_with_the_output_safe_and_records_every_cycle():
+    system = sim_system()
+    loop = system.loop
+    run_cycles(loop, 150)
+    system.hal.faults.dac_write_failure()
+    run_cycles(loop, 1)
+    system.hal.faults.clear()
+    seq = loop.telemetry.seq
+    run_cycles(loop, 300)
+    after = loop.telemetry.since(seq)
+    assert len(after["seq"]) == 300 and set(after["state"]) == {State.FAULT}
+    assert set(after["u_volts"]) == {0.0} and np.isfinite(after["y_rad"]).all()  # the arm is still watched
+    assert system.hal.output_is_safe and loop.supervisor.fault_count == 1
+
+
+def test_a_reference_beyond_the_limits_is_refused_with_the_reason():
+    system = sim_system()
+    loop = system.loop
+    run_cycles(loop, 50)
+    reply = loop.inbox.put(SetReference(step(5.0)))
+    loop.cycle()
+    assert not reply.ok and "spans [0, 5] rad, outside [-1.3, 1.3] rad" in reply.detail
+    assert loop.reference.name == "bang-bang" and loop.supervisor.state is State.RUNNING
+
+
+def test_transitions_reach_the_hook_before_the_sample_reaches_the_ring():
+    system = sim_system()
+    loop = system.loop
+    seen = []
+    loop.on_transition = lambda state, reason, cycle: seen.append((state, reason, cycle, loop.telemetry.seq))
+    run_cycles(loop, 150)
+    system.hal.faults.dac_write_failure()
+    loop.cycle()
+    (state, reason, cycle, seq_then), = seen
+    assert state is State.FAULT and "HalWriteError" in reason
+    assert seq_then == loop.telemetry.seq - 1  # the detecting cycle's sample came after the hook
+
+
+def test_sim_keeps_still_while_idle_however_long():
+    """The study's disturbance belongs to a run: a rig left IDLE does not drift into its limits."""
+    system = sim_system(running=False)
+    run_cycles(system.loop, 6000)  # a minute at 100 Hz, past the disturbance's 17 s
+    assert system.loop.supervisor.state is State.IDLE
+    assert abs(system.hal.hub_angle_rad) < 1e-9
