@@ -6,6 +6,7 @@ from __future__ import annotations
 import re
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -84,3 +85,12 @@ def test_install_dry_run_changes_nothing(tmp_path):
     assert result.returncode == 0, result.stderr
     assert "+ install -D -m 0644" in result.stdout
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_daemon_does_not_import_numba():
+    """numba's import asks for executable memory, which the unit forbids (MemoryDenyWriteExecute=yes):
+    `ufmd run` fails at once if the command line's modules import it (the tuner alone may)."""
+    code = "import sys, ufmd.cli, ufmd.daemon; print(sorted(m for m in sys.modules if m.split('.')[0] in ('numba', 'llvmlite')))"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]"
