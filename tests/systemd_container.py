@@ -90,6 +90,13 @@ def sim_config(**edits: str) -> str:
     return text
 
 
+def _unreadable(site_packages: Path) -> list[Path]:
+    """Bound paths the unit's user (User=ufmd, not root) could not read: a checkout or venv
+    made under umask 077, say. The bound trees' own modes count, not their parents'."""
+    needed = {REPO: 0o005, REPO / "ufmd": 0o005, REPO / "ufmd/cli.py": 0o004, site_packages: 0o005}  # o+rx, o+r
+    return [path for path, bits in needed.items() if path.stat().st_mode & bits != bits]
+
+
 def _venv(root: Path) -> Path:
     """A venv of the system python that runs this checkout with the running interpreter's packages."""
     venv = root / "venv"
@@ -113,6 +120,8 @@ def run(check: str, config: str, after_s: float = 1.0, timeout_s: float = 90.0) 
     if reason:
         raise RuntimeError(reason)
     site_packages = Path(sysconfig.get_paths()["purelib"])
+    if unreadable := _unreadable(site_packages):
+        raise RuntimeError(f"not readable by other users, so not by the unit's User=ufmd: {', '.join(map(str, unreadable))}")
     with tempfile.TemporaryDirectory(prefix="ufmd-systemd-container-") as tmp:
         root = Path(tmp)
         venv = _venv(root)
