@@ -3,7 +3,8 @@
     .venv/bin/python bench/bus.py [--rounds 20] [--round-seconds 3]
 
 The daemon's loop at 1 kHz on the simulated rig, in its control thread with the daemon's
-real-time set-up, with its bus on a loopback port. Another process alternates, round by round,
+real-time set-up, with its bus process on a loopback port (the daemon's own `start_bus`: the
+control process holds no Zenoh; the bus reads telemetry from shared memory). Another process alternates, round by round,
 between idle and loaded: a telemetry subscriber, 100 gain requests and 50 status queries a second.
 This VM's stalls come in bursts that last seconds, so one quiet run against one loaded run says
 more about the machine than about the bus: the rounds interleave, and the ratio printed is the
@@ -32,7 +33,7 @@ import numpy as np
 from ufmd.arx import ModelWarning
 from ufmd.bus_config import BusConfig
 from ufmd.config import Config, DaemonConfig, LoopConfig
-from ufmd.daemon import build_system, close_session, open_bus
+from ufmd.daemon import build_system, start_bus
 from ufmd.loop import RealClock
 from ufmd.reference import ReferenceConfig
 from ufmd.rt import ControlThread, RtConfig
@@ -96,7 +97,9 @@ def load(endpoint: str, start_at: float, rounds: int, round_s: float) -> None:
             while pending and time.monotonic() < end:
                 pending = [(t, h) for t, h in pending if h.try_recv() is None]
                 time.sleep(0.001)
+        bus_counters = client.status()["bus"]
     print(json.dumps({"received": received, "lost": lost, "gain_requests": sent, "gain_replies": len(rtt_ms),
+                      "bus": bus_counters,
                       "status_queries": status_queries,
                       "rtt_p50_ms": float(np.percentile(rtt_ms, 50)) if rtt_ms else None,
                       "rtt_p99_ms": float(np.percentile(rtt_ms, 99)) if rtt_ms else None}))
@@ -122,10 +125,10 @@ def main() -> None:
         reference=ReferenceConfig(kind="square", amplitude_rad=0.3, period_s=14.0),
         bus=dataclasses.replace(BusConfig(), listen=(endpoint,)),
     )
-    system = build_system(config, virtual_time=False)
+    system = build_system(config, virtual_time=False, shared_ring=True)
     loop = system.loop
     system.hal.open()
-    session, bus = open_bus(config, loop, None, None)
+    bus, link = start_bus(system, None, None)
     loop.arm_and_start()
     stop = threading.Event()
     control = ControlThread(loop, RealClock(), RtConfig(), stop.is_set)
@@ -153,8 +156,8 @@ def main() -> None:
             loader.communicate()
         stop.set()
         control.join()
-        bus.close()
-        close_session(session)
+        link.close()
+        bus.stop()
         system.hal.close()
     if loader.returncode != 0:
         sys.exit(f"load process failed: {err}")
@@ -188,7 +191,7 @@ def main() -> None:
           f"(range {min(ratios_compute):.2f}-{max(ratios_compute):.2f}); target <= 1.25")
     loaded_s = args.rounds // 2 * args.round_seconds
     print(f"telemetry over {loaded_s:g} s of loaded rounds: {seen['received']} samples received, {seen['lost']} lost "
-          f"(daemon side: {bus.counters.telemetry_lost} overwritten before publishing, {bus.counters.publish_errors} errors)")
+          f"(bus side: {seen['bus']['telemetry_lost']} overwritten before publishing, {seen['bus']['publish_errors']} errors)")
     print(f"gain requests: {seen['gain_replies']}/{seen['gain_requests']} answered; request -> reply (applied) "
           f"p50 {seen['rtt_p50_ms']:.2f} ms, p99 {seen['rtt_p99_ms']:.2f} ms; {seen['status_queries']} status queries")
 

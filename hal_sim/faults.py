@@ -1,10 +1,33 @@
 """Faults the simulated rig can be told to show, for tests and soak runs.
 
 Each method switches one fault on; it stays until `clear()`. An encoder jump is a one-off
-offset that persists, as lost counts do on a real encoder.
+offset that persists, as lost counts do on a real encoder. `[[sim.faults]]` in the
+configuration schedules them on the rig's own clock (seconds since the HAL was opened), so that
+a daemon under test, even under systemd, meets a fault nobody has to inject by hand.
 """
 
 from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+FaultKind = Literal["encoder-jump", "encoder-stuck", "accel-nan", "accel-saturated", "dac-failure", "read-timeout"]
+FAULT_KINDS: tuple[str, ...] = FaultKind.__args__  # type: ignore[attr-defined]
+
+
+@dataclass(frozen=True)
+class ScheduledFault:
+    kind: FaultKind
+    at_s: float  # on the rig's clock: seconds since open()
+    duration_s: float = 0.0  # how long it lasts; 0: until the rig is opened again
+    rad: float = 0.5  # the size of an encoder jump
+
+    def __post_init__(self) -> None:
+        if self.kind not in FAULT_KINDS:
+            raise ValueError(f"kind = {self.kind!r}: expected one of {', '.join(FAULT_KINDS)}")
+        if not (math.isfinite(self.at_s) and self.at_s >= 0 and self.duration_s >= 0):
+            raise ValueError(f"at_s = {self.at_s!r}, duration_s = {self.duration_s!r}: expected >= 0")
 
 
 class FaultInjector:
@@ -37,3 +60,18 @@ class FaultInjector:
 
     def read_timeout(self) -> None:
         self.read_times_out = True
+
+    def switch(self, fault: ScheduledFault, on: bool) -> None:
+        """A scheduled fault begins (on) or ends; an encoder jump only begins (its counts are lost)."""
+        kind = fault.kind
+        if kind == "encoder-jump":
+            if on:
+                self.encoder_jump(fault.rad)
+        elif kind == "encoder-stuck":
+            self.encoder_stuck = on
+        elif kind in ("accel-nan", "accel-saturated"):
+            self.accel = ("nan" if kind == "accel-nan" else "saturated") if on else None
+        elif kind == "dac-failure":
+            self.dac_fails = on
+        else:
+            self.read_times_out = on

@@ -19,7 +19,7 @@ from typing import Callable
 
 import numpy as np
 
-from hal_sim.faults import FaultInjector
+from hal_sim.faults import FaultInjector, ScheduledFault
 from hal_sim.flex import FlexConfig, FlexibleMode
 from hal_sim.plant import ArxPlant
 from ufmd.arx import ArxModel, ModelError, load_model
@@ -55,6 +55,7 @@ class SimRigConfig:
     seed: int = 0
     flex: FlexConfig = field(default_factory=FlexConfig)
     disturbance: Disturbance = field(default_factory=Disturbance)
+    faults: tuple[ScheduledFault, ...] = ()  # [[sim.faults]]: faults on the rig's clock
 
     def __post_init__(self) -> None:
         if self.encoder_counts_per_rev < 1:
@@ -122,6 +123,13 @@ class SimHal(Hal):
         self._t0_s = 0.0
         self._accel = 0.0
         self._stuck_count = 0
+        self.faults.clear()
+        # (time, fault, on) in time order: what the fault schedule does next
+        self._fault_events = sorted(
+            [(f.at_s, i, f, True) for i, f in enumerate(self.config.faults)]
+            + [(f.at_s + f.duration_s, i, f, False) for i, f in enumerate(self.config.faults) if f.duration_s > 0],
+            key=lambda e: (e[0], e[1]),
+        )
         self._run_start_k = 0  # the model sample of the first write since the output was safe
         self.applied_volts = self.info.safe_volts  # what the motor sees (after the DAC)
         self.output_is_safe = True
@@ -139,10 +147,13 @@ class SimHal(Hal):
         if not self._open:
             raise HalDisconnected("sim: read() on a closed device")
         faults = self.faults
-        if faults.read_times_out:
-            raise HalTimeout("sim: no sample within the read deadline (injected)")
         self._advance()
         t_s = self._k * self.model.ts_s
+        while self._fault_events and self._fault_events[0][0] <= t_s:
+            _, _, fault, on = self._fault_events.pop(0)
+            faults.switch(fault, on)
+        if faults.read_times_out:
+            raise HalTimeout("sim: no sample within the read deadline (injected)")
         theta = self._plant.y + self._disturbance(self.config.disturbance.output_rad)
         if self.config.angle_noise_rad:
             theta += self.config.angle_noise_rad * float(self._rng.standard_normal())

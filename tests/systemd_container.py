@@ -14,7 +14,7 @@ What install.sh would have put in place is bound in, read-only, at the paths the
 | /opt/ufmd/venv | a venv of /usr/bin/python3.X (in /usr, so in the container) whose .pth puts the two below on sys.path, and a `bin/ufmd` script |
 | /opt/ufmd/src | this checkout |
 | /opt/ufmd/site-packages | the running interpreter's site-packages (the dependencies; its .pth files are not run) |
-| /etc/ufmd/ufmd.toml | the configuration given |
+| /etc/ufmd/ (read-write) | the configurations given (ufmd.toml is the one the unit reads) and the Zenoh files below |
 | /etc/sysusers.d/ufmd.conf | systemd/ufmd.sysusers: systemd-sysusers.service makes the user at boot, before the unit |
 
 Two things differ from the rig, both in the container, not in the unit:
@@ -79,15 +79,16 @@ def unavailable() -> str | None:
     return None
 
 
-def sim_config(**edits: str) -> str:
-    """systemd/ufmd-sim.toml with CONTAINER_CONFIG_EDITS and `edits` (regex -> line) applied;
-    each must match one line, so that a changed file fails here, not in the container."""
+def sim_config(edits: dict[str, str] | None = None, extra: str = "") -> str:
+    """systemd/ufmd-sim.toml with CONTAINER_CONFIG_EDITS and `edits` (regex -> line) applied,
+    then `extra` appended; each edit must match one line, so that a changed file fails here,
+    not in the container."""
     text = SIM_CONFIG.read_text()
-    for pattern, line in {**CONTAINER_CONFIG_EDITS, **edits}.items():
+    for pattern, line in {**CONTAINER_CONFIG_EDITS, **(edits or {})}.items():
         text, count = re.subn(pattern + r".*$", line, text, flags=re.M)
         if count != 1:
             raise ValueError(f"{SIM_CONFIG}: {pattern!r} matches {count} lines, not 1")
-    return text
+    return text + extra
 
 
 def _unreadable(site_packages: Path) -> list[Path]:
@@ -112,10 +113,11 @@ def _venv(root: Path) -> Path:
     return venv
 
 
-def run(check: str, config: str, after_s: float = 1.0, timeout_s: float = 90.0) -> tuple[int, str]:
-    """Boot the container with the shipped unit and `config` as /etc/ufmd/ufmd.toml; run the shell
-    script `check` inside `after_s` seconds after the boot starts; its exit status and output
-    (stdout and stderr; on a failed boot, the tool's message and the boot log's end)."""
+def run(check: str, config: str, after_s: float = 1.0, timeout_s: float = 90.0, **more_configs: str) -> tuple[int, str]:
+    """Boot the container with the shipped unit and `config` as /etc/ufmd/ufmd.toml (and each of
+    `more_configs` as /etc/ufmd/<name>.toml, for the check to copy over it); run the shell script
+    `check` inside `after_s` seconds after the boot starts; its exit status and output (stdout
+    and stderr; on a failed boot, the tool's message and the boot log's end)."""
     reason = unavailable()
     if reason:
         raise RuntimeError(reason)
@@ -125,23 +127,26 @@ def run(check: str, config: str, after_s: float = 1.0, timeout_s: float = 90.0) 
     with tempfile.TemporaryDirectory(prefix="ufmd-systemd-container-") as tmp:
         root = Path(tmp)
         venv = _venv(root)
-        files = {"ufmd.toml": config, "zenoh.json5": _ZENOH_DAEMON, "zenoh-client.json5": _ZENOH_CLIENT, "masked": ""}
+        etc = root / "etc-ufmd"
+        etc.mkdir(mode=0o755)
+        etc.chmod(0o755)
+        files = {"ufmd.toml": config, "zenoh.json5": _ZENOH_DAEMON, "zenoh-client.json5": _ZENOH_CLIENT,
+                 **{f"{name}.toml": text for name, text in more_configs.items()}}
         for name, text in files.items():
-            (root / name).write_text(text)
-            (root / name).chmod(0o644)
+            (etc / name).write_text(text)
+            (etc / name).chmod(0o644)
+        (root / "masked").write_text("")
         binds = {
             venv: "/opt/ufmd/venv",
             REPO: "/opt/ufmd/src",
             site_packages: "/opt/ufmd/site-packages",
             REPO / "systemd/ufmd.sysusers": "/etc/sysusers.d/ufmd.conf",
-            root / "ufmd.toml": "/etc/ufmd/ufmd.toml",
-            root / "zenoh.json5": "/etc/ufmd/zenoh.json5",
-            root / "zenoh-client.json5": "/etc/ufmd/zenoh-client.json5",
             root / "masked": "/etc/systemd/system/systemd-networkd-wait-online.service",
         }
         command = [str(TOOL), "--unit", str(UNIT), "--after", f"{after_s:g}", "--timeout", f"{timeout_s:.0f}"]
         for source, target in binds.items():
             command += ["--bind-ro", f"{source}:{target}"]
+        command += ["--bind", f"{etc}:/etc/ufmd"]
         command += ["--", check]
         # A session of its own: on a timeout the tool and its systemd-nspawn are ended together
         # (SIGTERM powers the container off).

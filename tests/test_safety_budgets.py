@@ -220,3 +220,25 @@ def test_sim_keeps_still_while_idle_however_long():
     run_cycles(system.loop, 6000)  # a minute at 100 Hz, past the disturbance's 17 s
     assert system.loop.supervisor.state is State.IDLE
     assert abs(system.hal.hub_angle_rad) < 1e-9
+
+
+def test_faults_scheduled_in_the_configuration_happen_on_the_rigs_clock():
+    from ufmd.config import backend_config, parse
+
+    config = parse(
+        '[daemon]\nautostart = true\n'
+        '[[sim.faults]]\nkind = "read-timeout"\nat_s = 2.0\nduration_s = 0.03\n'
+        '[[sim.faults]]\nkind = "encoder-jump"\nat_s = 4.0\nrad = 0.5\n',
+        "<test>",
+    )
+    assert [f.kind for f in backend_config(config).faults] == ["read-timeout", "encoder-jump"]
+    from ufmd.daemon import build_system
+
+    system = build_system(config, virtual_time=True)
+    system.hal.open()
+    system.loop.arm_and_start()
+    loop = system.loop
+    loop.run(VirtualClock(), lambda: loop.supervisor.state is State.FAULT, max_cycles=1000)
+    assert loop.supervisor.misses == 3  # 30 ms without a sample at 100 Hz: counted, no fault
+    assert "hub angle jumped +0.5" in loop.supervisor.fault_reason
+    assert abs(loop.timebase.now_s - 4.0) < 0.011

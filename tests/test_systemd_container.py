@@ -1,5 +1,16 @@
-"""The shipped unit under a real systemd (tests/systemd_container.py): it starts, reports READY,
-answers on the bus and stops cleanly. About 15 s; skipped where the container cannot run."""
+"""The shipped unit under a real systemd (tests/systemd_container.py), in one container boot:
+
+1. with autostart and a fault scheduled on the simulated rig's clock, the unit starts, runs,
+   meets the fault and stays active in FAULT with the output safe, never restarted and never
+   RUNNING again by itself; a start is refused; `cmd reset` brings it to IDLE, where it stays
+   until `cmd arm` and `cmd start`;
+2. a clean `systemctl stop`, then a start without the fault: RUNNING at once (the last end was
+   clean, autostart is on);
+3. the loop stalled (SIGSTOP) past WatchdogSec: systemd kills and restarts it, and it comes up
+   IDLE although autostart is on, saying why;
+4. a clean stop, with the summary and the confirmed safe output in the journal.
+
+About 40 s; skipped where the container cannot run."""
 
 from __future__ import annotations
 
@@ -14,21 +25,52 @@ pytestmark = pytest.mark.skipif(
     systemd_container.unavailable() is not None, reason=str(systemd_container.unavailable())
 )
 
-# Waits are bounded (timeout), and each step prints a marker the test looks for.
-SMOKE = f"""
+AUTOSTART = {r"^autostart = false": "autostart = true"}
+FAULT_AT_S = 3.0
+SCHEDULED_FAULT = f'\n[[sim.faults]]\nkind = "encoder-jump"\nat_s = {FAULT_AT_S}\nrad = 0.5\n'
+
+# Every wait is bounded; each step prints a marker the test looks for.
+CHECK = f"""
+set -u
+C="{CLIENT_OPTIONS}"
+st() {{ {UFMD} status $C --json 2>/dev/null | sed -n 's/^  "state": "\\([A-Z]*\\)".*/\\1/p'; }}
+until_state() {{ i=0; while [ $i -lt 100 ]; do [ "$(st)" = "$1" ] && return 0; sleep 0.2; i=$((i+1)); done; return 1; }}
+prop() {{ systemctl show -p "$1" --value ufmd; }}
 timeout 30 sh -c 'until systemctl is-active -q ufmd || systemctl is-failed -q ufmd; do sleep 0.2; done'
-echo "== unit"
-systemctl status ufmd --no-pager --lines=0
-systemctl show -p Type,ActiveState,SubState,StatusText ufmd
-echo "== user"
-id ufmd
-echo "== ufmd status"
-timeout 30 {UFMD} status {CLIENT_OPTIONS}
-echo "client exit: $?"
+echo "== boot"
+systemctl show -p Type,ActiveState,StatusText ufmd
+echo "state $(st)"
+echo "== fault"
+until_state FAULT && echo "latched"
+pid=$(prop MainPID)
+sleep 5
+echo "5 s later: state $(st), pid $pid -> $(prop MainPID), restarts $(prop NRestarts), $(prop ActiveState)"
+{UFMD} status $C --json | grep -E '^  "(fault|output_volts)"'
+{UFMD} cmd start $C; echo "start exit: $?"
+echo "== reset"
+{UFMD} cmd reset $C; echo "reset exit: $?"
+sleep 3
+echo "3 s after reset: state $(st)"
+{UFMD} cmd arm $C && {UFMD} cmd start $C
+echo "armed and started: state $(st)"
+echo "== clean stop"
+timeout 30 systemctl stop ufmd
+echo "stopped: $(prop Result) $(prop ExecMainStatus)"
+cat /var/lib/ufmd/run.json; echo
+echo "== start after a clean stop"
+cp /etc/ufmd/plain.toml /etc/ufmd/ufmd.toml
+timeout 30 systemctl start ufmd
+until_state RUNNING && echo "running by itself"
+echo "== watchdog"
+pid=$(prop MainPID)
+kill -STOP $pid
+timeout 30 sh -c 'until [ "$(systemctl show -p NRestarts --value ufmd)" = 1 ] && systemctl is-active -q ufmd; do sleep 0.2; done'
+echo "restarts $(prop NRestarts), pid $pid -> $(prop MainPID), $(prop ActiveState)"
+sleep 2
+echo "after the restart: state $(st)"
 echo "== stop"
 timeout 30 systemctl stop ufmd
-echo "stop exit: $?"
-systemctl show -p ActiveState,Result,ExecMainCode,ExecMainStatus,NRestarts ufmd
+echo "stop exit: $? $(prop Result) $(prop ExecMainStatus)"
 echo "== journal"
 journalctl -u ufmd --no-pager -o cat
 """
@@ -40,27 +82,43 @@ def section(output: str, name: str) -> str:
     return match.group(1)
 
 
-def test_the_shipped_unit_runs_answers_and_stops_under_systemd():
-    code, output = systemd_container.run(SMOKE, systemd_container.sim_config())
+def test_the_shipped_unit_latches_faults_restarts_idle_and_stops_cleanly_under_systemd():
+    code, output = systemd_container.run(
+        CHECK,
+        systemd_container.sim_config(AUTOSTART, SCHEDULED_FAULT),
+        timeout_s=150.0,
+        plain=systemd_container.sim_config(AUTOSTART),
+    )
     assert code == 0, output
 
-    unit = section(output, "unit")
-    assert "Active: active (running)" in unit, output
-    # Type=notify: active only once READY=1 came; STATUS= is the daemon's.
-    assert "Type=notify" in unit and "ActiveState=active" in unit, output
-    assert re.search(r"^StatusText=RUNNING, \d+ cycles", unit, re.M), output
+    boot = section(output, "boot")
+    assert "Type=notify" in boot and "ActiveState=active" in boot, output  # active only after READY=1
+    assert re.search(r"^StatusText=RUNNING, \d+ cycles", boot, re.M) and "state RUNNING" in boot, output
 
-    assert re.search(r"groups=.*\(ufmd\).*\(dialout\)", section(output, "user")), output
+    fault = section(output, "fault")
+    assert "latched" in fault, output
+    later = re.search(r"5 s later: state (\w+), pid (\d+) -> (\d+), restarts (\d+), (\w+)", fault)
+    assert later and later.group(1) == "FAULT" and later.group(2) == later.group(3), output
+    assert later.group(4) == "0" and later.group(5) == "active", output
+    assert '"fault": "hub angle jumped +0.5' in fault and '"output_volts": 0.0' in fault, output
+    assert "start exit: 1" in fault, output  # refused in FAULT
 
-    status = section(output, "ufmd status")
-    assert "rig rig1: RUNNING" in status and "client exit: 0" in status, output
+    reset = section(output, "reset")
+    assert "reset exit: 0" in reset and "3 s after reset: state IDLE" in reset, output
+    assert "armed and started: state RUNNING" in reset, output
 
-    stop = section(output, "stop")
-    assert "stop exit: 0" in stop, output
-    for line in ("ActiveState=inactive", "Result=success", "ExecMainCode=1", "ExecMainStatus=0", "NRestarts=0"):
-        assert re.search(rf"^{line}$", stop, re.M), output  # exited (CLD_EXITED) with status 0, never restarted
+    clean = section(output, "clean stop")
+    assert "stopped: success 0" in clean and '"end": "clean"' in clean, output
+    assert "running by itself" in section(output, "start after a clean stop"), output
 
+    watchdog = section(output, "watchdog")
+    restarted = re.search(r"restarts (\d+), pid (\d+) -> (\d+), (\w+)", watchdog)
+    assert restarted and restarted.group(1) == "1" and restarted.group(2) != restarted.group(3), output
+    assert "after the restart: state IDLE" in watchdog, output
+
+    assert re.search(r"stop exit: 0 success 0", section(output, "stop")), output
     journal = section(output, "journal")
-    assert re.search(r"^loop: \d+ cycles, \d+ overruns", journal, re.M), output  # the run's summary
-    assert "ufmd: stopped, output safe (0 V)" in journal, output
-    assert "Deactivated successfully" in journal, output
+    assert "Watchdog timeout" in journal, output
+    assert re.search(r"IDLE, not starting by itself: the last run \(pid \d+, started [^)]+\) did not end", journal), output
+    assert re.search(r"^loop: \d+ cycles, \d+ overruns", journal, re.M), output  # the runs' summaries
+    assert "ufmd: stopped, output safe (0 V, confirmed by the sim device)" in journal, output

@@ -1,9 +1,9 @@
 """The Zenoh adapter, in the bus process: gains and commands in, telemetry and status out.
 
-It runs in a process of its own (ufmd.bus_link says why), single-threaded: every queryable
-uses a `RingChannel` (Zenoh's threads only enqueue; a flood drops the oldest requests instead of
-blocking Zenoh), and `step` drains them, together with the link to the control process and the
-shared telemetry ring, every few milliseconds. Requests are validated here and passed on only
+It runs in a process of its own (ufmd.bus_link says why), and does its work on one thread:
+Zenoh's threads only hand each query over (a bounded queue: a flood beyond it is refused, not
+queued without end) and wake it; `step` waits for a query, a message from the control process or
+the time of the next telemetry batch, whichever comes first, and serves them. Requests are validated here and passed on only
 when valid; the control loop applies them at a cycle boundary and its reply names that cycle.
 Telemetry goes out with congestion control DROP: a slow subscriber loses batches (it sees the
 gap in the sequence numbers), nobody waits. A change of state (a fault, a command) is published
@@ -23,13 +23,16 @@ Keys, under the prefix (default `ufm/<rig_id>`):
 
 from __future__ import annotations
 
+import collections
 import itertools
 import json
 import logging
+import os
+import select
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import zenoh
 
@@ -45,7 +48,7 @@ from ufmd.telemetry import TelemetryRing
 
 log = logging.getLogger("ufmd.bus")
 
-POLL_S = 0.002  # how long `step` waits for the link before it looks at queries and telemetry
+RECHECK_S = 0.001  # after a change of state, how soon the ring is looked at again for its sample
 REPLY_TIMEOUT_S = 5.0  # a request the control loop has not answered by then is answered for it
 MAX_BATCH = 1000  # samples in one telemetry message at most
 STATE_NAMES = tuple(s.name for s in State)
@@ -76,7 +79,7 @@ def session_config(
 class Counters:
     __slots__ = (
         "gains_accepted", "gains_rejected", "commands_accepted", "commands_rejected", "status_queries",
-        "telemetry_batches", "telemetry_samples", "telemetry_lost", "publish_errors", "unanswered",
+        "telemetry_batches", "telemetry_samples", "telemetry_lost", "publish_errors", "unanswered", "refused_busy",
     )
 
     def __init__(self) -> None:
@@ -135,6 +138,10 @@ class Bus:
         self._published_state = STATE_NAMES.index(status["state"])
         self._started_s = time.monotonic()
         self._entities: list[Any] = []
+        self._arrived: collections.deque[tuple[Callable[[zenoh.Query], None], zenoh.Query]] = collections.deque()
+        self._wake_r, self._wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
+        self._batch_s = config.telemetry_batch * self.period_s
+        self._next_wait_s = self._batch_s
         self.stopped = False
 
     # -- set-up -----------------------------------------------------------------------------
@@ -145,19 +152,39 @@ class Bus:
         self._telemetry = s.declare_publisher(k.telemetry, congestion_control=drop)
         self._status_pub = s.declare_publisher(k.status, congestion_control=drop)
 
-        def ring() -> zenoh.handlers.RingChannel:
-            return zenoh.handlers.RingChannel(depth)
-
         self._queryables = [
-            (s.declare_queryable(k.gains_set, handler=ring()), self._on_gains_set),
-            (s.declare_queryable(k.gains, handler=ring()), self._on_gains_get),
-            (s.declare_queryable(k.commands, handler=ring()), self._on_command),
-            (s.declare_queryable(k.status, handler=ring()), self._on_status_query),
+            s.declare_queryable(key, self._arrival(handle, depth))
+            for key, handle in ((k.gains_set, self._on_gains_set), (k.gains, self._on_gains_get),
+                                (k.commands, self._on_command), (k.status, self._on_status_query))
         ]
         self._alive = s.liveliness().declare_token(k.alive)
-        self._entities = [self._telemetry, self._status_pub, self._alive] + [q for q, _ in self._queryables]
+        self._entities = [self._telemetry, self._status_pub, self._alive] + self._queryables
+
+    def _arrival(self, handle: Callable[[zenoh.Query], None], depth: int) -> Callable[[zenoh.Query], None]:
+        """The callback Zenoh's threads run for a query: queue it for `step` and wake it."""
+
+        def arrived(query: zenoh.Query) -> None:
+            if len(self._arrived) >= depth:
+                self.counters.refused_busy += 1
+                reason = f"the daemon's bus has {depth} requests waiting; try again"
+                self._reply(query, str(query.key_expr), messages.rejection(reason), _format_asked(query))
+                return
+            self._arrived.append((handle, query))
+            self.wake()
+
+        return arrived
+
+    def wake(self) -> None:
+        """Make `step` look now (any thread may call it)."""
+        try:
+            os.write(self._wake_w, b"\0")
+        except BlockingIOError:  # already a byte or more waiting: it wakes anyway
+            pass
 
     def close(self) -> None:
+        while self._arrived:
+            _, query = self._arrived.popleft()
+            self._reply(query, str(query.key_expr), messages.rejection("the daemon is stopping"), _format_asked(query))
         for pending in self._pending.values():
             self._reply(pending.query, pending.key, messages.rejection("the daemon is stopping"), pending.fmt)
         self._pending.clear()
@@ -170,17 +197,22 @@ class Bus:
 
     # -- the work -----------------------------------------------------------------------------
 
-    def step(self, timeout_s: float = POLL_S) -> None:
-        """Wait up to `timeout_s` for the control process, then serve everything that waits."""
-        message = self.link.receive(timeout_s)
+    def step(self) -> None:
+        """Wait for a query, the control process or the next telemetry batch; serve what waits."""
+        readable, _, _ = select.select([self.link.socket, self._wake_r], [], [], self._next_wait_s)
+        self._next_wait_s = self._batch_s
+        if self._wake_r in readable:
+            try:
+                os.read(self._wake_r, 4096)
+            except BlockingIOError:
+                pass
+        message = self.link.receive_nowait()
         while message is not None:
             self._from_control(message)
             message = self.link.receive_nowait()
-        for queryable, handle in self._queryables:
-            query = queryable.try_recv()
-            while query is not None:
-                handle(query)
-                query = queryable.try_recv()
+        while self._arrived:
+            handle, query = self._arrived.popleft()
+            handle(query)
         if self.predictions is not None:
             self._predicted(self.predictions.done())
         self._publish_telemetry()
@@ -196,6 +228,7 @@ class Bus:
             self.status_snapshot.update(state=message["state"], fault=message["fault"],
                                         fault_count=message["fault_count"])
             self._publish(self._status_pub, self.status(), "msgpack")
+            self._next_wait_s = RECHECK_S  # its sample follows in the ring within microseconds
         elif kind == "reply":
             self._finish(message)
         elif kind == "bye":

@@ -19,7 +19,7 @@ class BusConfig:
     status_interval_s: float = 1.0
     max_payload_bytes: int = 4096
     requests_per_cycle: int = 16  # the most requests handled in one cycle's slack
-    queue_depth: int = 256  # per queryable; beyond it the oldest requests are dropped
+    queue_depth: int = 256  # requests waiting to be served; beyond it new ones are refused (busy)
 
     def __post_init__(self) -> None:
         if not self.rig_id or "/" in self.rig_id or any(c in self.rig_id for c in "*$?#"):

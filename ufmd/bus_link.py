@@ -168,6 +168,7 @@ def loop_status(loop: ControlLoop) -> dict[str, Any]:
         "gains": dataclasses.asdict(loop.pid.gains),
         "gains_revision": loop.gains_revision,
         "gains_since_cycle": loop.gains_since_cycle,
+        "output_volts": loop.last_u,
         "hal_lost": loop.hal_lost,
         "loop": {
             "cycles": stats.cycles, "overruns": stats.overruns, "missed_periods": stats.missed_periods,

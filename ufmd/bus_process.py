@@ -62,11 +62,15 @@ def serve(link: Link, setup: dict, ring) -> int:
     audit = IoWorker(StateStore(Path(setup["state_dir"]))) if setup["state_dir"] else None
     predictions = PredictionWorker(TripPredictor(config)) if setup["predict"] else None
     bus = Bus(bus_config, session, link, ring, config.gain_bounds, setup["status"], audit, predictions)
+    if predictions is not None:
+        predictions.on_done = bus.wake
     try:
         for worker in (audit, predictions):
             if worker is not None:
                 worker.start()
         bus.declare()
+        if predictions is not None:
+            predictions.submit(config.gains)  # the first run loads the simulated twin: do it now
         link.send({"kind": "ready", "where": where})
         while not bus.stopped:
             bus.step()

@@ -71,8 +71,11 @@ class PredictionWorker:
     """Predictions one at a time in a thread of their own, so that the bus keeps serving while
     one runs; results are kept by gain set, and a full queue skips rather than waits."""
 
-    def __init__(self, predict: Callable[[PidGains], Prediction], depth: int = 4, cache_size: int = 256) -> None:
+    def __init__(
+        self, predict: Callable[[PidGains], Prediction], depth: int = 4, cache_size: int = 256,
+    ) -> None:
         self._predict = predict
+        self.on_done: Callable[[], None] = lambda: None  # told (on the worker's thread) when a result is in
         self._queue: queue.Queue[PidGains | None] = queue.Queue(maxsize=depth)
         self._done: queue.SimpleQueue[tuple[PidGains, Prediction]] = queue.SimpleQueue()
         self._cache: dict[PidGains, Prediction] = {}
@@ -113,3 +116,4 @@ class PredictionWorker:
                 self._cache.pop(next(iter(self._cache)))
             self._cache[gains] = result
             self._done.put((gains, result))
+            self.on_done()

@@ -8,8 +8,12 @@ thread id), never on the process. Memory locking is process-wide by nature.
 Steps, in the order they run (the slow memory steps first, SCHED_FIFO last, so that start-up
 work never runs at real-time priority):
 
-1. `mlockall(MCL_CURRENT | MCL_FUTURE)`: no page fault in the hot path; it also populates every
-   thread stack already mapped, which pre-faults the control thread's stack.
+1. `mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)`: every page, once touched, stays in RAM
+   (never swapped out, so never a major fault in the hot path). MCL_ONFAULT locks pages as they
+   are first touched instead of making every mapping resident at once: what nobody touches
+   (OpenBLAS's 32 MiB buffers, the unused part of each thread's 8 MiB stack, a library's unused
+   pages) costs no RAM. The pages the loop uses are touched by its first cycles and by the heap
+   pre-fault below, so the steady loop takes no page faults either.
 2. heap pre-fault: malloc trimming and mmap allocations off, then one block touched and freed,
    so that later allocations reuse resident pages instead of asking the kernel.
 3. garbage collector: a full collection, `gc.freeze()` of everything start-up left, automatic
@@ -48,7 +52,7 @@ Outcome = Literal["obtained", "refused", "off"]
 class RtConfig:
     fifo_priority: int = 80  # SCHED_FIFO priority of the control thread, 1..99; 0 keeps SCHED_OTHER
     cpus: tuple[int, ...] = ()  # CPUs the control thread may run on; () leaves the affinity alone
-    lock_memory: bool = True  # mlockall(MCL_CURRENT | MCL_FUTURE)
+    lock_memory: bool = True  # mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT): touched pages stay in RAM
     prefault_heap_bytes: int = 8 << 20  # heap touched once and kept resident; 0 skips
     gc_policy: Literal["slack", "default"] = "slack"  # "slack": frozen, collected after the write
     cpu_dma_latency: bool = True  # hold /dev/cpu_dma_latency at 0 us
@@ -107,14 +111,14 @@ class RtReport:
 class Libc:
     """The C library calls the set-up needs, raising OSError as the os module does."""
 
-    MCL_CURRENT, MCL_FUTURE = 1, 2
+    MCL_CURRENT, MCL_FUTURE, MCL_ONFAULT = 1, 2, 4
     M_TRIM_THRESHOLD, M_MMAP_MAX = -1, -4
 
     def __init__(self) -> None:
         self._c = ctypes.CDLL(None, use_errno=True)  # the process's own symbols, libc's among them
 
     def mlockall(self) -> None:
-        if self._c.mlockall(self.MCL_CURRENT | self.MCL_FUTURE) != 0:
+        if self._c.mlockall(self.MCL_CURRENT | self.MCL_FUTURE | self.MCL_ONFAULT) != 0:
             raise _errno_error()
 
     def munlockall(self) -> None:
