@@ -25,7 +25,7 @@ def next_batch_from(subscriber, client, t_min_s: float, deadline_s: float = 5.0)
 
 
 def test_set_gains_then_telemetry_and_status_show_them_and_a_restart_keeps_them(tmp_path):
-    new = PidGains(5.0, 4.0, 0.4)
+    new = PidGains(5.0, 4.0, 0.6)
     with running_daemon(tmp_path) as daemon, daemon.client() as client:
         subscriber = client.subscribe_telemetry()
         answer = client.set_gains(new, requester="test")
@@ -55,8 +55,8 @@ BAD_REQUESTS = [
     (msgpack.packb({"v": 1, "kp": True, "ki": 1.0, "kd": 0.1}), "kp = True: expected a number"),
     (msgpack.packb({"v": 1, "kp": math.nan, "ki": 1.0, "kd": 0.1}), "kp = nan: expected a finite number"),
     (b'{"v": 1, "kp": 1.0, "ki": Infinity, "kd": 0.1}', "ki = inf: expected a finite number"),
-    (msgpack.packb({"v": 1, "kp": -1.0, "ki": 1.0, "kd": 0.1}), "kp = -1.0 outside the allowed [0, 100]"),
-    (msgpack.packb({"v": 1, "kp": 1.0, "ki": 1.0, "kd": 50.0}), "kd = 50.0 outside the allowed [0, 20]"),
+    (msgpack.packb({"v": 1, "kp": -1.0, "ki": 1.0, "kd": 0.5}), "kp = -1.0 outside the allowed [2, 7]"),
+    (msgpack.packb({"v": 1, "kp": 3.0, "ki": 1.0, "kd": 50.0}), "kd = 50.0 outside the allowed [0.5, 3]"),
     (msgpack.packb({"v": 1, "kp": 1.0, "ki": 1.0, "kd": 0.1, "kff": 2.0}), "unknown field(s) kff"),
     (msgpack.packb({"v": 1, "kp": 1.0, "ki": 1.0}), "missing field kd"),
     (msgpack.packb({"kp": 1.0, "ki": 1.0, "kd": 0.1}), "v = None"),
@@ -82,10 +82,10 @@ def test_a_stock_json_client_can_read_and_set_gains(tmp_path):
             break
         else:
             raise AssertionError("no reply")
-        request = json.dumps({"v": 1, "kp": 4.0, "ki": 2.0, "kd": 0.3}).encode()
+        request = json.dumps({"v": 1, "kp": 4.0, "ki": 2.0, "kd": 0.6}).encode()
         for reply in client.session.get(client.keys.gains_set, payload=request, timeout=3.0):
             answer = json.loads(reply.ok.payload.to_bytes())
-            assert answer["ok"] and answer["gains"] == {"kp": 4.0, "ki": 2.0, "kd": 0.3}
+            assert answer["ok"] and answer["gains"] == {"kp": 4.0, "ki": 2.0, "kd": 0.6}
             break
         else:
             raise AssertionError("no reply")

@@ -36,7 +36,7 @@ def test_the_shipped_example_is_the_defaults():
         ("[pidd]\nkp = 1\n", "f.toml: unknown section(s) [pidd]"),
         ("[loop\n", "f.toml: not valid TOML"),
         ("loop = 3\n", "f.toml: [loop]: expected a table"),
-        ("[gains]\nkp = 500.0\nki = 1.0\nkd = 0.1\n", "f.toml: [gains] kp = 500.0 outside the allowed [0, 100] of [gain_bounds]"),
+        ("[gains]\nkp = 500.0\nki = 1.0\nkd = 0.1\n", "f.toml: [gains] kp = 500.0 outside the allowed [2, 7] of [gain_bounds]"),
         ("[gains]\nkp = 5.0\n", "f.toml: [gains]: missing key(s) kd, ki"),
         ("[gain_bounds]\nkp = [5.0, 1.0]\n", "f.toml: [gain_bounds]: kp = [5.0, 1.0]: expected [min, max]"),
         ("[bus]\nrig_id = 'a/b'\n", "f.toml: [bus]: rig_id = 'a/b': expected a non-empty name"),

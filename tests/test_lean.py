@@ -74,7 +74,7 @@ def mapped_libraries(pid: int) -> set[str]:
 
 def test_the_running_daemon_maps_no_offline_library_and_its_control_process_no_zenoh(tmp_path):
     with running_daemon(tmp_path) as daemon, daemon.client() as client:
-        client.set_gains(PidGains(5.0, 4.0, 0.4))  # a prediction ran
+        client.set_gains(PidGains(5.0, 4.0, 0.6))  # a prediction ran
         control = daemon.proc.pid
         children = Path(f"/proc/{control}/task/{control}/children").read_text().split()
         assert len(children) == 1, children  # the bus process

@@ -52,9 +52,9 @@ def tls_daemon(tmp_path):
 def test_an_operator_can_set_gains(tls_daemon):
     daemon, folder, tls = tls_daemon
     with Client(zenoh_config=client_config(folder, "operator", tls)) as operator:
-        answer = operator.set_gains(PidGains(5.0, 4.0, 0.4), requester="operator")
+        answer = operator.set_gains(PidGains(5.0, 4.0, 0.6), requester="operator")
         assert answer["ok"], answer
-        assert operator.gains()["gains"] == {"kp": 5.0, "ki": 4.0, "kd": 0.4}
+        assert operator.gains()["gains"] == {"kp": 5.0, "ki": 4.0, "kd": 0.6}
 
 
 def test_a_viewer_reads_but_cannot_set_gains_or_command(tls_daemon):

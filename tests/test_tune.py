@@ -107,10 +107,10 @@ def test_ufmd_tune_writes_the_gains_file_report_and_figures_and_pushes(tmp_path)
 
 def test_the_daemon_starts_from_a_tuned_gains_file(tmp_path):
     gains_file = tmp_path / "gains.toml"
-    gains_file.write_text("[gains]\nkp = 5.5\nki = 4.0\nkd = 0.45\n")
+    gains_file.write_text("[gains]\nkp = 5.5\nki = 4.0\nkd = 0.55\n")
     result = subprocess.run(
         [sys.executable, "-m", "ufmd", "run", "--sim", "--virtual-time", "--duration", "2", "--gains", str(gains_file)],
         capture_output=True, text=True, timeout=60, cwd=REPO,
     )
     assert result.returncode == 0, result.stderr
-    assert "gains Kp=5.5 Ki=4 Kd=0.45" in result.stdout
+    assert "gains Kp=5.5 Ki=4 Kd=0.55" in result.stdout

@@ -236,19 +236,17 @@ class ControlLoop:
             if supervisor.state is State.RUNNING:
                 if missed:
                     self.pid.resync()
-                    if self._hold_on_miss:  # nothing is sent: the output keeps its value this cycle
+                    if self._hold_on_miss:  # the last output again: the device keeps it, and its watchdog is fed
                         u = self.last_u
-                        drive = True
+                        drive = self._write(u)
                 else:
                     r = self.reference.value((self.cycle_index - self._run_start_cycle) * self.period_s)
                     try:
                         u = self.pid.update(r, y)
-                        self.hal.write(u)
-                        drive = True
                     except NonFiniteInput as exc:
                         self._fault(str(exc))
-                    except HalError as exc:
-                        self._hal_failed(exc, "write")
+                    else:
+                        drive = self._write(u)
             if not drive:
                 u = self._safe_volts
                 self.hal.safe()
@@ -263,6 +261,14 @@ class ControlLoop:
         self.apply_inbox()
         if self.slack is not None:
             self._run_slack()
+
+    def _write(self, volts: float) -> bool:
+        try:
+            self.hal.write(volts)
+        except HalError as exc:
+            self._hal_failed(exc, "write")
+            return False
+        return True
 
     def _hal_failed(self, exc: HalError, call: str) -> None:
         """A lost sample is a miss, counted against its budget; anything else is a fault."""

@@ -47,11 +47,19 @@ class PidGains:
 
 @dataclass(frozen=True)
 class GainBounds:
-    """The gains this rig accepts (inclusive ranges); anything outside is refused, not clipped."""
+    """The gains this rig accepts (inclusive ranges); anything outside is refused, not clipped.
 
-    kp: tuple[float, float] = (0.0, 100.0)
-    ki: tuple[float, float] = (0.0, 100.0)
-    kd: tuple[float, float] = (0.0, 20.0)
+    The defaults are a box every gain set of which the simulated rig survives on the shipped
+    configuration (the study's model, the bang-bang and square references at 100 Hz: no fault
+    in 177,429 gain sets on a grid over the box; tests/test_gain_bounds.py checks it). The gains
+    that keep the rig in its limits do not fill a box (a stiff Kp needs Kd against the flexible
+    mode), so a box that holds only survivors is narrow; widen it for a rig whose identified
+    model allows more, and mind the daemon's prediction in each gains reply.
+    """
+
+    kp: tuple[float, float] = (2.0, 7.0)
+    ki: tuple[float, float] = (0.0, 20.0)
+    kd: tuple[float, float] = (0.5, 3.0)
 
     def __post_init__(self) -> None:
         for name in ("kp", "ki", "kd"):

@@ -50,7 +50,7 @@ class SafetyConfig:
     stuck_min_volts: float = 1.0  # ... with at least this output
     max_consecutive_overruns: int = 5
     max_late_s: float = 0.2  # a wake this late while running: the arm went without control that long
-    miss_policy: MissPolicy = "hold"  # a cycle without a sample: hold the last output, or go safe
+    miss_policy: MissPolicy = "hold"  # a cycle without a sample: write the last output again, or go safe
     max_consecutive_misses: int = 5  # cycles in a row without a usable sample
     miss_window_s: float = 1.0  # ... and the share of such cycles in each window of this length
     max_miss_fraction: float = 0.1

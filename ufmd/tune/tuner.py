@@ -22,8 +22,9 @@ from ufmd.tune.objective import Objective
 Method = Literal["fpa", "csa"]
 METHODS: tuple[Method, ...] = ("fpa", "csa")
 
-#: The box the study's gains lie in with room to spare; --kp-max etc. change it.
-DEFAULT_TUNING_BOUNDS = GainBounds(kp=(0.0, 20.0), ki=(0.0, 20.0), kd=(0.0, 2.0))
+#: The search box: the gains the daemon accepts by default ([gain_bounds]), so that what is
+#: tuned can be pushed as it is; a wider box needs a wider [gain_bounds] on the rig too.
+DEFAULT_TUNING_BOUNDS = GainBounds()
 PAPER_FPA_TUNING = flower.FlowerOptions(population=10, generations=150, alpha=0.01, p=0.8)
 PAPER_CSA_TUNING = cuckoo.CuckooOptions(population=10, generations=150, alpha=0.01, pa=0.25)
 
