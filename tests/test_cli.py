@@ -130,3 +130,11 @@ def test_a_recorded_run_can_be_identified(tmp_path):
                  "--methods", "ls", "--no-figures", "--no-progress")
     assert ident.returncode == 0, ident.stderr
     assert "Ts = 0.01 s" in ident.stdout and "best ls: ARX(2)" in ident.stdout
+
+
+def test_a_run_on_a_reference_without_segments_ends_with_its_summary(tmp_path):
+    cfg = tmp_path / "sine.toml"
+    cfg.write_text('[reference]\nkind = "sine"\namplitude_rad = 0.3\nfrequency_hz = 0.2\n')
+    result = ufmd("run", "--config", str(cfg), "--duration", "5", "--virtual-time")
+    assert result.returncode == 0, result.stderr
+    assert "MSE" in result.stdout and "loop: 500 cycles" in result.stdout

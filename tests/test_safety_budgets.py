@@ -242,3 +242,14 @@ def test_faults_scheduled_in_the_configuration_happen_on_the_rigs_clock():
     assert loop.supervisor.misses == 3  # 30 ms without a sample at 100 Hz: counted, no fault
     assert "hub angle jumped +0.5" in loop.supervisor.fault_reason
     assert abs(loop.timebase.now_s - 4.0) < 0.011
+
+
+@pytest.mark.parametrize("kind, extent", [
+    ("bang-bang", (-0.3, 0.3)), ("step", (0.0, 0.3)), ("square", (-0.3, 0.3)), ("sine", (-0.3, 0.3)), ("hold", (0.0, 0.0)),
+])
+def test_each_reference_says_how_far_it_goes(kind, extent):
+    from ufmd.reference import ReferenceConfig
+
+    assert ReferenceConfig(kind=kind).build().extent() == extent
+    offset = ReferenceConfig(kind=kind, offset_rad=1.0, amplitude_rad=-0.2).build().extent()
+    assert offset == {"bang-bang": (-0.2, 0.2), "step": (-0.2, 0.0), "hold": (1.0, 1.0)}.get(kind, (0.8, 1.2))

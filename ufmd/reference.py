@@ -120,12 +120,12 @@ class Sine:
     def extent(self) -> tuple[float, float]:
         return _around(self.offset_rad, self.amplitude_rad)
 
+    def segments(self, horizon_s: float) -> tuple[Segment, ...]:
+        return ()
+
 
 def _around(offset_rad: float, amplitude_rad: float) -> tuple[float, float]:
     return offset_rad - abs(amplitude_rad), offset_rad + abs(amplitude_rad)
-
-    def segments(self, horizon_s: float) -> tuple[Segment, ...]:
-        return ()
 
 
 def bang_bang(amplitude_rad: float = 0.3) -> PiecewiseConstant:
