@@ -12,7 +12,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/ufmd run --sim --config systemd/ufmd-sim.toml --state-dir .ufmd/state
+	$(VENV)/bin/ufmd run --sim --autostart --config systemd/ufmd-sim.toml --state-dir .ufmd/state
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q

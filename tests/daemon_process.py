@@ -37,7 +37,7 @@ class DaemonProcess:
     def client(self, timeout_s: float = 3.0) -> Client:
         return Client(connect=(self.endpoint,), timeout_s=timeout_s)
 
-    def wait_ready(self, deadline_s: float = 30.0) -> None:
+    def wait_ready(self, deadline_s: float = 30.0, state: str = "RUNNING") -> None:
         end = time.monotonic() + deadline_s
         last: Exception | None = None
         while time.monotonic() < end:
@@ -45,7 +45,7 @@ class DaemonProcess:
                 raise AssertionError(f"daemon exited with {self.proc.returncode}:\n{self.output()}")
             try:
                 with self.client(timeout_s=1.0) as c:
-                    if c.status()["state"] == "RUNNING":
+                    if c.status()["state"] == state:
                         return
             except ClientError as exc:
                 last = exc
@@ -70,10 +70,11 @@ class DaemonProcess:
 
 @contextlib.contextmanager
 def running_daemon(
-    tmp_path: Path, *extra: str, state_dir: Path | None = None, endpoint: str | None = None
+    tmp_path: Path, *extra: str, state_dir: Path | None = None, endpoint: str | None = None, state: str = "RUNNING",
 ) -> Iterator[DaemonProcess]:
-    """The daemon on the simulated rig; with `endpoint`, the caller's configuration (in `extra`)
-    opens it, else the daemon listens on a free loopback port."""
+    """The daemon on the simulated rig, started with --autostart, once it reports `state`; with
+    `endpoint`, the caller's configuration (in `extra`) opens it, else it listens on a free
+    loopback port."""
     state = state_dir or (tmp_path / "state")
     listen = [] if endpoint else ["--listen", endpoint := f"tcp/127.0.0.1:{free_port()}"]
     daemon = DaemonProcess(
@@ -81,7 +82,7 @@ def running_daemon(
         endpoint, tmp_path / f"daemon-{time.monotonic_ns()}.log",
     )
     try:
-        daemon.wait_ready()
+        daemon.wait_ready(state=state)
         yield daemon
     finally:
         daemon.stop()

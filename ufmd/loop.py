@@ -30,7 +30,7 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from ufmd.hal import Hal, HalDisconnected, HalError
+from ufmd.hal import Hal, HalDisconnected, HalError, Sample
 from ufmd.inbox import Arm, Command, Disarm, Inbox, Reset, SetGains, SetReference, Start, Stop
 from ufmd.pid import NonFiniteInput, Pid
 from ufmd.reference import Reference
@@ -216,51 +216,58 @@ class ControlLoop:
         started = time.perf_counter_ns()
         supervisor = self.supervisor
         state_before = supervisor.state
-        y = accel = r = math.nan
-        u = self._safe_volts
-        missed = int(self.hal_lost)
-        drive = False
-        if not self.hal_lost:
-            try:
-                sample = self.hal.read()
-            except HalError as exc:
-                missed = 1
-                self._hal_failed(exc, "read")
-            else:
-                y = sample.hub_angle_rad
-                accel = sample.tip_accel_mps2
-                if supervisor.state is not State.FAULT:
-                    reason = supervisor.check(sample, self.last_u)
-                    if reason is not None:
-                        self._fault(reason)
-            if supervisor.state is State.RUNNING:
-                if missed:
-                    self.pid.resync()
-                    if self._hold_on_miss:  # the last output again: the device keeps it, and its watchdog is fed
-                        u = self.last_u
-                        drive = self._write(u)
-                else:
-                    r = self.reference.value((self.cycle_index - self._run_start_cycle) * self.period_s)
-                    try:
-                        u = self.pid.update(r, y)
-                    except NonFiniteInput as exc:
-                        self._fault(str(exc))
-                    else:
-                        drive = self._write(u)
-            if not drive:
-                u = self._safe_volts
-                self.hal.safe()
+        sample = self._sense()
+        r, u = self._act(sample)
         finished = time.perf_counter_ns()
+        y, accel = (sample.hub_angle_rad, sample.tip_accel_mps2) if sample is not None else (math.nan, math.nan)
         self.last_u = u
         self.last_r, self.last_y = r, y
         self.stats.record(self._wake_latency_ns, finished - started)
         if supervisor.state is not state_before:
             self._transition()  # before the sample is in the ring: a reader of the ring knows why
-        self.telemetry.push(t_s, r, y, u, accel, supervisor.state, missed, self.gains_revision)
+        self.telemetry.push(t_s, r, y, u, accel, supervisor.state, sample is None, self.gains_revision)
         self.cycle_index += 1
         self.apply_inbox()
         if self.slack is not None:
             self._run_slack()
+
+    def _sense(self) -> Sample | None:
+        """This cycle's sample, checked (None: none came, or the device is gone)."""
+        if self.hal_lost:
+            return None
+        try:
+            sample = self.hal.read()
+        except HalError as exc:
+            self._hal_failed(exc, "read")
+            return None
+        if self.supervisor.state is not State.FAULT:
+            reason = self.supervisor.check(sample, self.last_u)
+            if reason is not None:
+                self._fault(reason)
+        return sample
+
+    def _act(self, sample: Sample | None) -> tuple[float, float]:
+        """The reference and the output of this cycle, written (the safe output unless running)."""
+        r = math.nan
+        if self.hal_lost:
+            return r, self._safe_volts
+        if self.supervisor.state is State.RUNNING:
+            if sample is None:
+                self.pid.resync()
+                # "hold": the last output again: the device keeps it, and its watchdog is fed
+                if self._hold_on_miss and self._write(self.last_u):
+                    return r, self.last_u
+            else:
+                r = self.reference.value((self.cycle_index - self._run_start_cycle) * self.period_s)
+                try:
+                    u = self.pid.update(r, sample.hub_angle_rad)
+                except NonFiniteInput as exc:
+                    self._fault(str(exc))
+                else:
+                    if self._write(u):
+                        return r, u
+        self.hal.safe()
+        return r, self._safe_volts
 
     def _write(self, volts: float) -> bool:
         try:
@@ -294,8 +301,7 @@ class ControlLoop:
         """Latch the fault and make the output safe now, in this cycle."""
         first = self.supervisor.state is not State.FAULT
         self.supervisor.latch(reason)
-        if not self.hal_lost:
-            self.hal.safe()
+        self.hal.safe()  # never raises: for a device just lost, as far as it goes (its watchdog does the rest)
         if first:
             self.events.put(LoopEvent(self.cycle_index, "fault", reason))
 

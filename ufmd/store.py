@@ -49,6 +49,18 @@ def write_atomically(path: Path, data: bytes) -> None:
         os.close(dir_fd)
 
 
+def _read_record(path: Path, schema: int) -> dict[str, Any]:
+    """A record file's map; ValueError (JSONDecodeError included) when it is not of `schema`."""
+    data = json.loads(path.read_text())
+    if not isinstance(data, dict) or data.get("v") != schema:
+        raise ValueError(f"expected a map with v = {schema}")
+    return data
+
+
+def _write_record(path: Path, record: dict[str, Any]) -> None:
+    write_atomically(path, (json.dumps(record) + "\n").encode())
+
+
 @dataclass(frozen=True)
 class LoadedGains:
     gains: PidGains | None  # None: use the configured gains
@@ -81,9 +93,7 @@ class StateStore:
         if not path.exists():
             return LoadedGains(None, "")
         try:
-            data = json.loads(path.read_text())
-            if not isinstance(data, dict) or data.get("v") != GAINS_SCHEMA:
-                raise ValueError(f"expected a map with v = {GAINS_SCHEMA}")
+            data = _read_record(path, GAINS_SCHEMA)
             gains = PidGains(data["kp"], data["ki"], data["kd"])
         except (OSError, ValueError, KeyError, TypeError) as exc:
             return LoadedGains(None, f"{path}: unusable ({type(exc).__name__}: {exc})")
@@ -95,16 +105,14 @@ class StateStore:
     def save_gains(self, gains: PidGains, cycle: int) -> None:
         record = {"v": GAINS_SCHEMA, "kp": gains.kp, "ki": gains.ki, "kd": gains.kd, "cycle": cycle,
                   "saved_unix_s": time.time()}
-        write_atomically(self.gains_path, (json.dumps(record) + "\n").encode())
+        _write_record(self.gains_path, record)
 
     def last_end(self) -> LastEnd:
         path = self.run_path
         if not path.exists():
             return LastEnd(True, "no earlier run recorded")
         try:
-            data = json.loads(path.read_text())
-            if not isinstance(data, dict) or data.get("v") != RUN_SCHEMA:
-                raise ValueError(f"expected a map with v = {RUN_SCHEMA}")
+            data = _read_record(path, RUN_SCHEMA)
             end, pid, started = data["end"], data.get("pid"), data.get("started_unix_s")
         except (OSError, ValueError, KeyError, TypeError) as exc:
             return LastEnd(False, f"{path} is unreadable ({type(exc).__name__}: {exc}): the last end is unknown")
@@ -118,12 +126,11 @@ class StateStore:
     def record_start(self) -> None:
         """Say "running" before anything can move; `record_end` says how it ended."""
         self._started = {"v": RUN_SCHEMA, "pid": os.getpid(), "started_unix_s": time.time()}
-        write_atomically(self.run_path, (json.dumps({**self._started, "end": "running"}) + "\n").encode())
+        _write_record(self.run_path, {**self._started, "end": "running"})
 
     def record_end(self, end: str, reason: str = "") -> None:
         """`end`: "clean", or how else it ended ("in FAULT", "with an error")."""
-        record = {**self._started, "end": end, "reason": reason, "ended_unix_s": time.time()}
-        write_atomically(self.run_path, (json.dumps(record) + "\n").encode())
+        _write_record(self.run_path, {**self._started, "end": end, "reason": reason, "ended_unix_s": time.time()})
 
     def append_audit(self, records: list[dict[str, Any]]) -> None:
         lines = "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in records)
