@@ -74,3 +74,25 @@ def test_stop_by_command_is_a_clean_end(tmp_path):
         assert client.command("stop")["state"] == "STOPPED"
         wait_for(lambda: daemon.proc.poll() is not None, 10, "exit after stop")
     assert daemon.proc.returncode == 0 and run_record(tmp_path)["end"] == "clean"
+
+
+def test_the_last_line_claims_a_safe_output_only_when_the_device_confirms_it():
+    from e2e import daemon_config
+    from hal_factories import serial_device
+    from ufmd.daemon import build_system, confirm_safe
+
+    with serial_device() as device:
+        system = build_system(daemon_config("serial", {"port": device.port, "exchange_timeout_s": 0.2}), virtual_time=True)
+        hal = system.hal
+        hal.open()
+        try:
+            hal.safe()
+            assert confirm_safe(hal, lost=False) == "output safe (0 V, confirmed by the serial device)"
+            device.faults.drop_replies()  # the SAFE frame may have gone out; nothing says it was applied
+            hal.safe()
+            said = confirm_safe(hal, lost=False)
+            assert said.startswith("output NOT confirmed safe: HalTimeout")
+            assert said.endswith("the device's own watchdog makes it safe 100 ms after the last frame")
+            assert "NOT confirmed safe: the device is disconnected" in confirm_safe(hal, lost=True)
+        finally:
+            hal.close()
