@@ -53,6 +53,8 @@ from ufmd.hal import (
 _ERROR_BITS = DEV_NOT_CONFIGURED | DEV_WATCHDOG_TRIPPED | DEV_DAC_FAULT | DEV_RX_ERROR
 #: How often the handshake is sent again while the device does not answer (it may be booting).
 HELLO_RETRY_S = 0.1
+#: A read's deadline, in loop periods, unless configured.
+DEFAULT_TIMEOUT_PERIODS = 0.75
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -64,7 +66,9 @@ class DaqConfig:
     the handshake then checks that the device is the one configured.
     """
 
-    exchange_timeout_s: float | None = None  # a read's deadline; None: half the loop period
+    # A read's deadline; None: 3/4 of the loop period, the latest a sample still leaves time to
+    # compute and write within the period. A later one is a miss (ufmd.safety: counted, budgeted).
+    exchange_timeout_s: float | None = None
     open_timeout_s: float = 2.0  # how long open() waits for the handshake reply
     watchdog_s: float = 0.1  # the device drives its output safe after this long without an output frame
     zero_at_open: bool = True  # the hub angle is 0 where it stands at open(); else the device's own zero
@@ -103,7 +107,7 @@ class DaqConfig:
             )
 
     def timeout_s(self, period_s: float) -> float:
-        return self.exchange_timeout_s if self.exchange_timeout_s is not None else 0.5 * period_s
+        return self.exchange_timeout_s if self.exchange_timeout_s is not None else DEFAULT_TIMEOUT_PERIODS * period_s
 
     def expected_facts(self) -> dict[str, int]:
         """The handshake's facts that must equal the configuration's."""

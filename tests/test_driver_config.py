@@ -22,7 +22,7 @@ def test_the_example_configurations_parse_and_pick_their_driver(name, backend, c
     assert config.hal.backend == backend
     hal = cls.from_config(backend_config(config), period_s=config.loop.period_s)
     assert hal.info.name == backend and hal.info.dac_range_volts == (-10.0, 10.0)
-    assert hal.exchange_timeout_s == 0.005  # unset: half the loop period
+    assert hal.exchange_timeout_s == 0.0075  # unset: 3/4 of the loop period
 
 
 @pytest.mark.parametrize(
