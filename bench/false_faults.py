@@ -235,6 +235,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--true-faults", action="store_true")
     args = parser.parse_args()
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # a stopped campaign still ends its burners and boards
     if args.campaign:
         campaign(args.campaign, args.runs, args.minutes, args.pauses, args.burners, args.seed)
     if args.true_faults:
