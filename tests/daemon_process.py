@@ -39,18 +39,20 @@ class DaemonProcess:
 
     def wait_ready(self, deadline_s: float = 30.0, state: str = "RUNNING") -> None:
         end = time.monotonic() + deadline_s
-        last: Exception | None = None
+        last = "no answer yet"
         while time.monotonic() < end:
             if self.proc.poll() is not None:
                 raise AssertionError(f"daemon exited with {self.proc.returncode}:\n{self.output()}")
             try:
                 with self.client(timeout_s=1.0) as c:
-                    if c.status()["state"] == state:
+                    seen = c.status()["state"]
+                    if seen == state:
                         return
+                    last = f"state {seen}"
             except ClientError as exc:
-                last = exc
+                last = str(exc)
             time.sleep(0.1)
-        raise AssertionError(f"daemon not ready within {deadline_s} s ({last}):\n{self.output()}")
+        raise AssertionError(f"daemon not in state {state} within {deadline_s} s (last: {last}):\n{self.output()}")
 
     def stop(self, timeout_s: float = 20.0) -> int:
         if self.proc.poll() is None:
@@ -64,7 +66,8 @@ class DaemonProcess:
         return self.proc.returncode
 
     def output(self) -> str:
-        self._log.flush()
+        if not self._log.closed:
+            self._log.flush()
         return self.log_path.read_text()
 
 
@@ -75,10 +78,10 @@ def running_daemon(
     """The daemon on the simulated rig, started with --autostart, once it reports `state`; with
     `endpoint`, the caller's configuration (in `extra`) opens it, else it listens on a free
     loopback port."""
-    state = state_dir or (tmp_path / "state")
+    directory = state_dir or (tmp_path / "state")
     listen = [] if endpoint else ["--listen", endpoint := f"tcp/127.0.0.1:{free_port()}"]
     daemon = DaemonProcess(
-        ["--sim", "--autostart", *listen, "--state-dir", str(state), *extra],
+        ["--sim", "--autostart", *listen, "--state-dir", str(directory), *extra],
         endpoint, tmp_path / f"daemon-{time.monotonic_ns()}.log",
     )
     try:

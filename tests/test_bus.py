@@ -7,6 +7,8 @@ import math
 import time
 
 import msgpack
+import pytest
+import zenoh
 
 from daemon_process import running_daemon, wait_for
 from ufmd import messages
@@ -180,3 +182,31 @@ def test_watch_shows_live_telemetry_with_rates_and_loss(tmp_path):
     lines = [line for line in result.stdout.splitlines() if "samples/s" in line]
     assert lines, result.stdout
     assert "RUNNING" in lines[-1] and " 0 lost" in lines[-1] and "Kp=6 Ki=4.4613 Kd=0.5" in lines[-1]
+
+
+def test_a_fault_is_published_at_once_in_status_and_telemetry_and_reset_works_over_the_bus(tmp_path):
+    config = tmp_path / "fault.toml"
+    config.write_text('[[sim.faults]]\nkind = "encoder-jump"\nat_s = 8.0\nrad = 0.5\n')
+    with running_daemon(tmp_path, "--config", str(config)) as daemon, daemon.client() as client:
+        telemetry = client.subscribe_telemetry()
+        status = client.session.declare_subscriber(client.keys.status, handler=zenoh.handlers.RingChannel(64))
+
+        def faulted_batch():
+            sample = telemetry.try_recv()
+            batch = client.decode_sample(sample) if sample is not None else None
+            return batch if batch and 3 in batch["state"] else None
+
+        batch = wait_for(faulted_batch, 20.0, "a telemetry batch with the fault")
+        first = batch["state"].index(3)
+        assert batch["fault"].startswith("hub angle jumped +0.5") and batch["u"][first] == 0.0
+        assert batch["t"][first] == pytest.approx(8.0, abs=0.011)  # the detecting cycle's own sample
+
+        def fault_status():
+            sample = status.try_recv()
+            message = client.decode_sample(sample) if sample is not None else None
+            return message if message and message["state"] == "FAULT" else None
+
+        assert wait_for(fault_status, 5.0, "a status message saying FAULT")["fault"] == batch["fault"]
+        assert client.command("start")["ok"] is False
+        assert client.command("reset")["state"] == "IDLE"
+        assert client.command("arm")["ok"] and client.command("start")["state"] == "RUNNING"

@@ -41,7 +41,7 @@ def test_after_a_kill_the_next_start_stays_idle_and_says_why(tmp_path):
 
 def test_a_fault_keeps_the_daemon_up_and_the_next_start_idle(tmp_path):
     config = tmp_path / "fault.toml"
-    config.write_text('[[sim.faults]]\nkind = "encoder-jump"\nat_s = 1.0\nrad = 0.5\n')
+    config.write_text('[[sim.faults]]\nkind = "encoder-jump"\nat_s = 3.0\nrad = 0.5\n')
     with running_daemon(tmp_path, "--config", str(config), state="FAULT") as daemon, daemon.client() as client:
         status = client.status()
         assert status["fault"].startswith("hub angle jumped +0.5") and status["output_volts"] == 0.0

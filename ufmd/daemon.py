@@ -147,7 +147,7 @@ def _run_real_time(config: Config, options: RunOptions, stop: threading.Event, o
         if io is not None:
             io.start()
         if with_bus:
-            bus, link = start_bus(system, store, io)
+            bus, link = start_bus(system, store, io, status_snapshot(system, io, last_end, 1))
         _start_or_stay_idle(loop, options.autostart or config.daemon.autostart, last_end)
         _print_header(system, options, bus.where if bus else "", out)
         control = _start_control(system, stop, _max_cycles(config, options))
@@ -234,8 +234,11 @@ def _start_or_stay_idle(loop: ControlLoop, autostart: bool, last_end: LastEnd) -
         loop.arm_and_start()
 
 
-def start_bus(system: System, store: StateStore | None, io: IoWorker | None) -> tuple[BusProcess, BusLink]:
-    """Start the bus process on the system's shared ring, and make its link the loop's slack task."""
+def start_bus(
+    system: System, store: StateStore | None, io: IoWorker | None, status: dict[str, Any] | None = None,
+) -> tuple[BusProcess, BusLink]:
+    """Start the bus process on the system's shared ring (with `status`, the daemon's first status
+    snapshot), and make its link the loop's slack task."""
     config, loop = system.config, system.loop
     save = None
     if store is not None and io is not None:
@@ -244,12 +247,24 @@ def start_bus(system: System, store: StateStore | None, io: IoWorker | None) -> 
     setup = {
         "config": config_mod.to_data(config), "source": config.source,
         "state_dir": config.daemon.state_dir if store is not None else "",
-        "predict": config.daemon.predict_gains, "status": {**loop_status(loop), "io": {}, "rt": ""},
+        "predict": config.daemon.predict_gains,
+        "status": status or status_snapshot(system, io, LastEnd(True, "no state directory"), 1),
     }
     bus = BusProcess(setup, system.shared_ring)  # type: ignore[arg-type]
     link.attach(bus.start())
     loop.slack = link.poll
     return bus, link
+
+
+def status_snapshot(system: System, io: IoWorker | None, last_end: LastEnd, bus_starts: int) -> dict[str, Any]:
+    """The control process's part of the status message (the bus adds its own)."""
+    return {
+        **loop_status(system.loop),
+        "io": {"dropped": io.dropped if io else 0, "failures": io.failures if io else 0},
+        "rt": system.rt_report.short(),
+        "last_end": last_end.text,
+        "bus_starts": bus_starts,
+    }
 
 
 def _save_gains(io: IoWorker, store: StateStore, gains: Any, cycle: int) -> None:
@@ -309,14 +324,7 @@ class _Housekeeping:
             self.link.send_status(self.snapshot())
 
     def snapshot(self) -> dict[str, Any]:
-        io = self.io
-        return {
-            **loop_status(self.system.loop),
-            "io": {"dropped": io.dropped if io else 0, "failures": io.failures if io else 0},
-            "rt": self.system.rt_report.short(),
-            "last_end": self.last_end.text,
-            "bus_starts": self.bus.starts if self.bus else 0,
-        }
+        return status_snapshot(self.system, self.io, self.last_end, self.bus.starts if self.bus else 0)
 
     def _reconnect(self) -> None:
         now = time.monotonic()
