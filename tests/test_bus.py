@@ -210,3 +210,26 @@ def test_a_fault_is_published_at_once_in_status_and_telemetry_and_reset_works_ov
         assert client.command("start")["ok"] is False
         assert client.command("reset")["state"] == "IDLE"
         assert client.command("arm")["ok"] and client.command("start")["state"] == "RUNNING"
+
+
+def test_the_bus_process_dying_never_stops_the_loop_and_it_comes_back(tmp_path):
+    import os
+    import signal
+    from pathlib import Path
+
+    with running_daemon(tmp_path) as daemon:
+        control = daemon.proc.pid
+        (bus,) = Path(f"/proc/{control}/task/{control}/children").read_text().split()
+        os.kill(int(bus), signal.SIGKILL)
+
+        def answered():
+            try:
+                with daemon.client(timeout_s=1.0) as client:
+                    return client.status()
+            except Exception:
+                return None
+
+        status = wait_for(lambda: (s := answered()) and s["bus_starts"] == 2 and s, 30.0, "the bus back")
+        assert status["state"] == "RUNNING" and status["loop"]["cycles"] > 0
+        assert daemon.proc.poll() is None
+    assert "the bus process exited (status -9); starting it again" in daemon.output()

@@ -10,6 +10,7 @@ safe, with its last replies sent).
 from __future__ import annotations
 
 import argparse
+import ctypes
 import logging
 import signal
 import sys
@@ -28,6 +29,7 @@ from ufmd.telemetry import attach
 log = logging.getLogger("ufmd.bus")
 
 SETUP_TIMEOUT_S = 10.0
+PR_SET_NAME = 15
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -38,6 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_IGN)
+    ctypes.CDLL(None).prctl(PR_SET_NAME, b"ufmd-bus", 0, 0, 0)  # what ps, top and the journal call it
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     link = Link.from_fd(args.link_fd)
     setup = link.receive(SETUP_TIMEOUT_S)
