@@ -33,7 +33,7 @@ from ufmd.hal import STATUS_DEVICE_SAFE, Hal, HalError, backend_class
 from ufmd.inbox import Inbox
 from ufmd.loop import ControlLoop, LoopStats, RealClock, Timebase, VirtualClock
 from ufmd.notify import Heartbeat, Notifier, watchdog_interval_s
-from ufmd.pid import Pid
+from ufmd.pid import Pid, PidGains
 from ufmd.rt import ControlThread, RtReport
 from ufmd.safety import State, Supervisor
 from ufmd.store import IoWorker, LastEnd, Recorder, StateStore
@@ -267,7 +267,7 @@ def status_snapshot(system: System, io: IoWorker | None, last_end: LastEnd, bus_
     }
 
 
-def _save_gains(io: IoWorker, store: StateStore, gains: Any, cycle: int) -> None:
+def _save_gains(io: IoWorker, store: StateStore, gains: PidGains, cycle: int) -> None:
     io.submit(lambda: store.save_gains(gains, cycle))
 
 
