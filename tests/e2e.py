@@ -39,14 +39,13 @@ def printed_segments(output: str) -> list[PrintedSegment]:
     return rows
 
 
-#: Tests' daemons start at once and keep no state (no last end to consult, nothing written).
-TEST_DAEMON = ["[daemon]", "autostart = true", 'state_dir = ""', ""]
-
-
-def daemon_toml(backend: str, table: dict[str, object]) -> str:
+def daemon_toml(backend: str, table: dict[str, object], state_dir: str = "") -> str:
     """A configuration for `backend`, its table given, everything else the defaults (which are
-    the simulated rig's too: the same model, gains and reference) but `TEST_DAEMON`."""
-    lines = [*TEST_DAEMON, "[hal]", f'backend = "{backend}"', "", f"[{backend}]"]
+    the simulated rig's too: the same model, gains and reference), but that it starts at once.
+    Without a state directory (nothing written; virtual-time runs) a real-time daemon would
+    stay IDLE: nothing would say how its last run ended."""
+    lines = ["[daemon]", "autostart = true", f"state_dir = {_toml_value(state_dir)}", "",
+             "[hal]", f'backend = "{backend}"', "", f"[{backend}]"]
     for key, value in table.items():
         lines.append(f"{key} = {_toml_value(value)}")
     return "\n".join(lines) + "\n"

@@ -63,6 +63,7 @@ BAD_REQUESTS = [
     (msgpack.packb({"v": 1, "kp": 1.0, "ki": 1.0}), "missing field kd"),
     (msgpack.packb({"kp": 1.0, "ki": 1.0, "kd": 0.1}), "v = None"),
     (msgpack.packb({"v": 1, "kp": 1.0, "ki": 1.0, "kd": 0.1, "requester": "x" * 5000}), "exceeds the limit of 4096"),
+    (b'{"v": 1, "kp": 1' + b"0" * 400 + b', "ki": 1.0, "kd": 0.6}', "kp: expected a finite number, got an integer of 401 digits"),
 ]
 
 

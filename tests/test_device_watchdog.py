@@ -30,7 +30,7 @@ def test_the_boards_watchdog_makes_its_output_safe_when_the_daemon_is_killed(tmp
     with serial_device(DeviceConfig(clock="wall")) as device:
         config = tmp_path / "serial.toml"
         link = {"port": device.port, "exchange_timeout_s": EXCHANGE_TIMEOUT_S, "watchdog_s": WATCHDOG_S}
-        config.write_text(daemon_toml("serial", link) + REFERENCE + "\n[bus]\nenabled = false\n")
+        config.write_text(daemon_toml("serial", link, str(tmp_path / "state")) + REFERENCE + "\n[bus]\nenabled = false\n")
         stderr = (tmp_path / "stderr").open("w+")
         daemon = subprocess.Popen(
             [sys.executable, "-m", "ufmd", "run", "--config", str(config)],

@@ -78,8 +78,9 @@ def test_telemetry_ring_wraps_and_reports_sequence_numbers():
     for i in range(40):
         ring.push(i * 0.01, 0.0, float(i), 0.0, 0.0, 2, 0, 0)
     got = ring.since(0)
-    assert list(got["seq"]) == list(range(24, 40))
-    assert list(got["y_rad"]) == [float(i) for i in range(24, 40)]
+    # 24's slot is the one the next push writes over: a reader in another process could see it torn
+    assert list(got["seq"]) == list(range(25, 40))
+    assert list(got["y_rad"]) == [float(i) for i in range(25, 40)]
     assert list(ring.since(35)["seq"]) == list(range(35, 40))
 
 

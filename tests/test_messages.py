@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ufmd.messages import MessageError, decode, encode, parse_command_request, parse_gains_request
+from ufmd.messages import MessageError, command_request, decode, encode, parse_command_request, parse_gains_request
 from ufmd.pid import GainBounds
 
 BOUNDS = GainBounds()
@@ -63,3 +63,10 @@ def test_json_and_msgpack_give_the_same_map():
 def test_the_size_limit_is_checked_before_decoding():
     with pytest.raises(MessageError, match="payload of 5000 bytes exceeds the limit of 4096"):
         decode(msgpack.packb("x" * 4997), 4096)
+
+
+def test_a_reference_that_could_overflow_the_law_is_refused():
+    with pytest.raises(MessageError, match=r"frequency_hz = 1e\+307: expected > 0 and <= 100 Hz"):
+        command_request("reference", {"kind": "sine", "frequency_hz": 1e307})
+    with pytest.raises(MessageError, match="start_s = -1.0"):
+        command_request("reference", {"kind": "step", "start_s": -1.0})

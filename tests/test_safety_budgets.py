@@ -4,6 +4,7 @@ broken still latches, and the daemon's loop goes on in FAULT with the output saf
 
 from __future__ import annotations
 
+import dataclasses
 import re
 
 import numpy as np
@@ -253,3 +254,47 @@ def test_each_reference_says_how_far_it_goes(kind, extent):
     assert ReferenceConfig(kind=kind).build().extent() == extent
     offset = ReferenceConfig(kind=kind, offset_rad=1.0, amplitude_rad=-0.2).build().extent()
     assert offset == {"bang-bang": (-0.2, 0.2), "step": (-0.2, 0.0), "hold": (1.0, 1.0)}.get(kind, (0.8, 1.2))
+
+
+def test_a_bug_in_a_cycle_faults_the_loop_and_never_ends_it():
+    system = sim_system()
+    loop = system.loop
+    run_cycles(loop, 150)
+
+    class Broken:
+        name = "broken"
+
+        def value(self, t_s: float) -> float:
+            raise ValueError("math domain error")
+
+    loop.reference = Broken()
+    loop.cycle()
+    assert loop.supervisor.state is State.FAULT
+    assert loop.supervisor.fault_reason == "internal error in the cycle: ValueError: math domain error"
+    assert system.hal.output_is_safe and last(system, 1)["u_volts"][0] == 0.0
+    run_cycles(loop, 10)  # and it goes on
+    assert loop.telemetry.since(loop.telemetry.seq - 1)["state"][0] == State.FAULT
+
+
+def test_a_control_thread_that_dies_is_an_error_not_a_clean_end(tmp_path, monkeypatch):
+    import io
+    import json
+
+    from ufmd.config import Config, DaemonConfig
+    from ufmd.bus_config import BusConfig
+    from ufmd.daemon import RunOptions, run
+    from ufmd.loop import ControlLoop
+
+    def dies(self, *args, **kwargs):
+        raise RuntimeError("a bug outside the cycle")
+
+    monkeypatch.setattr(ControlLoop, "run", dies)
+    config = dataclasses.replace(
+        Config(), daemon=DaemonConfig(autostart=True, state_dir=str(tmp_path)), bus=BusConfig(enabled=False),
+    )
+    out = io.StringIO()
+    assert run(config, RunOptions(duration_s=1.0), out) == 1
+    assert "ERROR: the control loop failed: RuntimeError: a bug outside the cycle" in out.getvalue()
+    assert "output safe (0 V, confirmed by the sim device)" in out.getvalue()
+    record = json.loads((tmp_path / "run.json").read_text())
+    assert record["end"] == "with an error" and "a bug outside the cycle" in record["reason"]

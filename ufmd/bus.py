@@ -130,6 +130,8 @@ class Bus:
         self.predictions = predictions
         self.counters = Counters()
         self.status_snapshot = status
+        self._fresh: dict[str, Any] = {}  # fields state changes and replies set since the last snapshot
+        self._changes: int = status["changes"]  # the loop's count of changes they reflect
         self.period_s: float = status["period_s"]
         self._gains_by_revision = {status["gains_revision"]: status["gains"]}
         self._pending: dict[int, _Pending] = {}
@@ -182,18 +184,18 @@ class Bus:
             pass
 
     def close(self) -> None:
+        for entity in reversed(self._entities):  # first, so that no query arrives after those answered below
+            try:
+                entity.undeclare()
+            except Exception as exc:  # an entity already gone with its session
+                log.debug("undeclare: %s", exc)
+        self._entities = []
         while self._arrived:
             _, query = self._arrived.popleft()
             self._reply(query, str(query.key_expr), messages.rejection("the daemon is stopping"), _format_asked(query))
         for pending in self._pending.values():
             self._reply(pending.query, pending.key, messages.rejection("the daemon is stopping"), pending.fmt)
         self._pending.clear()
-        for entity in reversed(self._entities):
-            try:
-                entity.undeclare()
-            except Exception as exc:  # an entity already gone with its session
-                log.debug("undeclare: %s", exc)
-        self._entities = []
 
     # -- the work -----------------------------------------------------------------------------
 
@@ -212,7 +214,12 @@ class Bus:
             message = self.link.receive_nowait()
         while self._arrived:
             handle, query = self._arrived.popleft()
-            handle(query)
+            try:
+                handle(query)
+            except Exception as exc:  # a request must never take the bus down
+                log.exception("request on %s failed", query.key_expr)
+                self._reply(query, str(query.key_expr), messages.rejection(f"internal error: {type(exc).__name__}"),
+                            _format_asked(query))
         if self.predictions is not None:
             self._predicted(self.predictions.done())
         self._publish_telemetry()
@@ -221,12 +228,17 @@ class Bus:
     def _from_control(self, message: dict[str, Any]) -> None:
         kind = message["kind"]
         if kind == "status":
-            self.status_snapshot = {k: v for k, v in message.items() if k != "kind"}
-            self._gains_by_revision.setdefault(self.status_snapshot["gains_revision"], self.status_snapshot["gains"])
+            snapshot = {k: v for k, v in message.items() if k != "kind"}
+            if snapshot["changes"] < self._changes:  # built before the latest change: keep what it says
+                snapshot.update(self._fresh)
+            else:
+                self._fresh, self._changes = {}, snapshot["changes"]
+            self.status_snapshot = snapshot
+            self._gains_by_revision.setdefault(snapshot["gains_revision"], snapshot["gains"])
             self._publish(self._status_pub, self.status(), "msgpack")
         elif kind == "state":
-            self.status_snapshot.update(state=message["state"], fault=message["fault"],
-                                        fault_count=message["fault_count"])
+            self._changed(message["changes"], state=message["state"], fault=message["fault"],
+                          fault_count=message["fault_count"], output_volts=message["output_volts"])
             self._publish(self._status_pub, self.status(), "msgpack")
             self._next_wait_s = RECHECK_S  # its sample follows in the ring within microseconds
         elif kind == "reply":
@@ -335,17 +347,23 @@ class Bus:
         if pending is None:
             return
         pending.reply = reply
-        self.status_snapshot["state"] = reply["state"]  # what a command can change, fresh at once
-        self.status_snapshot["reference"] = reply.get("reference", self.status_snapshot["reference"])
+        self._changed(reply["changes"], state=reply["state"], reference=reply["reference"])  # fresh at once
         if reply["ok"] and pending.gains is not None:
             revision = reply["gains_revision"]
             self._gains_by_revision[revision] = messages.gains_map(pending.gains)
             while len(self._gains_by_revision) > 64:
                 self._gains_by_revision.pop(next(iter(self._gains_by_revision)))
-            self.status_snapshot.update(gains=messages.gains_map(pending.gains), gains_revision=revision,
-                                        gains_since_cycle=reply["cycle"])
+            self._changed(reply["changes"], gains=messages.gains_map(pending.gains), gains_revision=revision,
+                          gains_since_cycle=reply["cycle"])
         if pending.prediction is not None:
             self._answer(reply["id"])
+
+    def _changed(self, changes: int, **fields: Any) -> None:
+        """Fields a change of the loop set (a state message, a reply): newer than any snapshot
+        built before that change."""
+        self.status_snapshot.update(fields)
+        self._fresh.update(fields)
+        self._changes = max(self._changes, changes)
 
     def _answer(self, request_id: int) -> None:
         pending = self._pending.pop(request_id)
@@ -381,11 +399,12 @@ class Bus:
                 self._answer(request_id)
             else:
                 del self._pending[request_id]
-                self._answer_for_the_loop(pending, f"the control loop did not answer within {REPLY_TIMEOUT_S:g} s")
+                self._answer_for_the_loop(pending, f"no answer from the control loop within {REPLY_TIMEOUT_S:g} s: "
+                                          "the request may or may not have been applied; ask for the status", "unknown")
 
-    def _answer_for_the_loop(self, pending: _Pending, reason: str) -> None:
+    def _answer_for_the_loop(self, pending: _Pending, reason: str, result: str = "rejected") -> None:
         self.counters.unanswered += 1
-        self._audit({**pending.audit, "result": "rejected", "reason": reason})
+        self._audit({**pending.audit, "result": result, "reason": reason})
         self._reply(pending.query, pending.key, messages.rejection(reason, state=self.status_snapshot["state"]), pending.fmt)
 
     # -- output -----------------------------------------------------------------------------

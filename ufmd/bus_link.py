@@ -61,7 +61,9 @@ class BusLink:
         loop.on_transition = self._on_transition
 
     def attach(self, link: Link | None) -> None:
+        """A new link (a new bus process): what the old one asked is answered by nobody."""
         self.link = link
+        self._pending = []
 
     # -- the control thread ---------------------------------------------------------------
 
@@ -88,8 +90,7 @@ class BusLink:
             command = self._command(message)
         except (ConfigError, ValueError, KeyError, TypeError) as exc:  # the bus validated it: a bug, or a foreign peer
             self.bad_requests += 1
-            self._send({"kind": "reply", "id": message.get("id"), "ok": False, "detail": f"bad request: {exc}",
-                        "cycle": self.loop.cycle_index, "state": self.loop.supervisor.state.name})
+            self._send(self._reply(message.get("id"), False, f"bad request: {exc}", self.loop.cycle_index))
             return
         self.loop.inbox.put(command)
         self._pending.append((message.get("id"), command))
@@ -112,16 +113,20 @@ class BusLink:
                 continue
             if reply.ok and isinstance(command, SetGains) and self._save_gains is not None:
                 self._save_gains(command.gains, reply.cycle)
-            link.send({
-                "kind": "reply", "id": request_id, "ok": reply.ok, "detail": reply.detail, "cycle": reply.cycle,
-                "gains_revision": reply.gains_revision, "state": self.loop.supervisor.state.name,
-                "reference": self.loop.reference.name,
-            })
+            link.send(self._reply(request_id, reply.ok, reply.detail, reply.cycle, reply.gains_revision))
         self._pending = still
+
+    def _reply(self, request_id: Any, ok: bool, detail: str, cycle: int, gains_revision: int = -1) -> dict[str, Any]:
+        """A reply, with what the request may have changed as it stands now."""
+        loop = self.loop
+        return {"kind": "reply", "id": request_id, "ok": ok, "detail": detail, "cycle": cycle,
+                "gains_revision": gains_revision, "state": loop.supervisor.state.name,
+                "reference": loop.reference.name, "changes": loop.changes}
 
     def _on_transition(self, state: State, reason: str, cycle: int) -> None:
         self._send({"kind": "state", "state": state.name, "fault": reason, "cycle": cycle,
-                    "fault_count": self.loop.supervisor.fault_count})
+                    "fault_count": self.loop.supervisor.fault_count, "output_volts": self.loop.last_u,
+                    "changes": self.loop.changes})
 
     def _send(self, message: dict[str, Any]) -> None:
         link = self.link
@@ -145,8 +150,7 @@ class BusLink:
     def close(self) -> None:
         """Answer what waits (the daemon is stopping) and say goodbye."""
         for request_id, _ in self._pending:
-            self._send({"kind": "reply", "id": request_id, "ok": False, "detail": "the daemon is stopping",
-                        "cycle": self.loop.cycle_index, "state": self.loop.supervisor.state.name})
+            self._send(self._reply(request_id, False, "the daemon is stopping", self.loop.cycle_index))
         self._pending = []
         self._send({"kind": "bye"})
 
@@ -170,6 +174,7 @@ def loop_status(loop: ControlLoop) -> dict[str, Any]:
         "gains_since_cycle": loop.gains_since_cycle,
         "output_volts": loop.last_u,
         "hal_lost": loop.hal_lost,
+        "changes": loop.changes,
         "loop": {
             "cycles": stats.cycles, "overruns": stats.overruns, "missed_periods": stats.missed_periods,
             "late_wakes": sup.late_wakes, "misses": sup.misses, "hal_errors": loop.hal_errors, **percentiles,

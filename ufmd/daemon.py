@@ -43,8 +43,10 @@ log = logging.getLogger("ufmd")
 
 EXIT_OK = 0
 EXIT_FAULT = 1
-RECONNECT_EVERY_S = 1.0  # how often a lost device is tried again
 BUS_RESTART_EVERY_S = 5.0  # how often a bus process that died is started again
+CONTROL_JOIN_S = 5.0  # how long the end waits for the control thread to leave its cycle
+#: Without a state directory nothing says how the last run ended: never start by itself.
+NOT_RECORDED = LastEnd(False, "no state directory ([daemon] state_dir), so nothing records how the last run ended")
 
 
 @dataclass(frozen=True)
@@ -95,7 +97,7 @@ def build_system(config: Config, virtual_time: bool, shared_ring: bool = False) 
 
 def run(config: Config, options: RunOptions, out: TextIO = sys.stdout) -> int:
     stop = threading.Event()
-    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
         if options.virtual_time:
             return _run_virtual(config, options, stop, out)
@@ -127,7 +129,7 @@ def _run_virtual(config: Config, options: RunOptions, stop: threading.Event, out
 
 def _run_real_time(config: Config, options: RunOptions, stop: threading.Event, out: TextIO) -> int:
     store = _state_store(config)
-    last_end = store.last_end() if store else LastEnd(True, "no state directory")
+    last_end = store.last_end() if store else NOT_RECORDED
     if store is not None and options.persisted_gains:
         config = _with_persisted_gains(config, store)
     with_bus = config.bus.enabled
@@ -136,7 +138,7 @@ def _run_real_time(config: Config, options: RunOptions, stop: threading.Event, o
     recorder = Recorder(options.record_path, loop.telemetry) if options.record_path else None
     io = IoWorker(store) if store is not None else None
     notifier = Notifier.from_environ()
-    bus = link = None
+    bus = link = control = None
     started = False
     error = ""
     try:
@@ -159,23 +161,29 @@ def _run_real_time(config: Config, options: RunOptions, stop: threading.Event, o
         error = f"{type(exc).__name__}: {exc}"
         raise
     finally:
+        # The control thread leaves first: only then is the device this thread's to make safe.
+        stop.set()
+        if control is not None:
+            control.join(CONTROL_JOIN_S)
+            if control.error is not None and not error:
+                error = f"the control loop failed: {type(control.error).__name__}: {control.error}"
         notifier.stopping()
         if not loop.hal_lost:
             system.hal.safe()
         confirmation = confirm_safe(system.hal, loop.hal_lost)
+        if started:  # before the slower teardown, so that a kill during it cannot say otherwise
+            _record_end(store, loop.supervisor.fault_reason, error)  # type: ignore[arg-type]
         if link is not None:
             link.close()
         if bus is not None:
             bus.stop()
         if io is not None:
             io.close()
-        if started:
-            _record_end(store, loop.supervisor.fault_reason, error)  # type: ignore[arg-type]
         system.hal.close()
         notifier.close()
         if system.shared_ring is not None:
             system.shared_ring.close()
-    return _finish(system, recorder, confirmation, out)
+    return _finish(system, recorder, confirmation, out, error)
 
 
 def _record_end(store: StateStore, fault_reason: str, error: str) -> None:
@@ -191,7 +199,7 @@ def _max_cycles(config: Config, options: RunOptions) -> int | None:
     return round(options.duration_s / config.loop.period_s) if options.duration_s else None
 
 
-def _finish(system: System, recorder: Recorder | None, confirmation: str, out: TextIO) -> int:
+def _finish(system: System, recorder: Recorder | None, confirmation: str, out: TextIO, error: str = "") -> int:
     _print_summary(system, out)
     if recorder is not None:
         _record(system, recorder, out)
@@ -199,8 +207,9 @@ def _finish(system: System, recorder: Recorder | None, confirmation: str, out: T
     reason = system.loop.supervisor.fault_reason
     if reason:
         print(f"FAULT: {reason}", file=out)
-        return EXIT_FAULT
-    return EXIT_OK
+    if error:
+        print(f"ERROR: {error}", file=out)
+    return EXIT_FAULT if reason or error else EXIT_OK
 
 
 def _state_store(config: Config) -> StateStore | None:
@@ -248,7 +257,7 @@ def start_bus(
         "config": config_mod.to_data(config), "source": config.source,
         "state_dir": config.daemon.state_dir if store is not None else "",
         "predict": config.daemon.predict_gains,
-        "status": status or status_snapshot(system, io, LastEnd(True, "no state directory"), 1),
+        "status": status or status_snapshot(system, io, NOT_RECORDED, 1),
     }
     bus = BusProcess(setup, system.shared_ring)  # type: ignore[arg-type]
     link.attach(bus.start())
@@ -301,7 +310,7 @@ def _start_control(system: System, stop: threading.Event, max_cycles: int | None
 @dataclass
 class _Housekeeping:
     """What the main thread looks after once a period of the status line: the bus process,
-    a lost device, the recording, the status snapshot."""
+    the recording, the status snapshot."""
 
     system: System
     bus: BusProcess | None
@@ -309,13 +318,9 @@ class _Housekeeping:
     recorder: Recorder | None
     io: IoWorker | None
     last_end: LastEnd
-    _reconnect_at: float = 0.0
     _bus_restart_at: float = 0.0
 
     def __call__(self) -> None:
-        loop = self.system.loop
-        if loop.hal_lost:
-            self._reconnect()
         if self.recorder is not None:
             self.recorder.drain()
         if self.bus is not None and self.link is not None:
@@ -325,19 +330,6 @@ class _Housekeeping:
 
     def snapshot(self) -> dict[str, Any]:
         return status_snapshot(self.system, self.io, self.last_end, self.bus.starts if self.bus else 0)
-
-    def _reconnect(self) -> None:
-        now = time.monotonic()
-        if now < self._reconnect_at:
-            return
-        self._reconnect_at = now + RECONNECT_EVERY_S
-        try:
-            self.system.hal.open()  # the loop leaves the device alone while it is lost
-        except HalError as exc:
-            log.warning("the device is still gone: %s", exc)
-            return
-        self.system.loop.hal_lost = False
-        log.warning("the device is back (still FAULT): reset, then arm and start, to move the arm again")
 
     def _restart_bus(self) -> None:
         now = time.monotonic()

@@ -29,6 +29,8 @@ class Link:
     def __init__(self, sock: socket.socket) -> None:
         self.socket = sock
         self.dropped = 0  # messages `send` could not put on the socket at once
+        self._buffer = bytearray(MAX_MESSAGE_BYTES)  # received into, so that polling allocates nothing
+        self._view = memoryview(self._buffer)
 
     @classmethod
     def pair(cls) -> tuple[Link, socket.socket]:
@@ -55,12 +57,12 @@ class Link:
 
     def receive_nowait(self) -> dict[str, Any] | None:
         try:
-            data = self.socket.recv(MAX_MESSAGE_BYTES, socket.MSG_DONTWAIT)
+            size = self.socket.recv_into(self._buffer, MAX_MESSAGE_BYTES, socket.MSG_DONTWAIT)
         except BlockingIOError:
             return None
         except OSError as exc:
             raise LinkClosed(f"link closed: {exc.strerror or exc}") from None
-        return self._decode(data)
+        return self._decode(self._view[:size])
 
     def receive(self, timeout_s: float) -> dict[str, Any] | None:
         """The next message, or None when none came within `timeout_s`."""
@@ -74,7 +76,7 @@ class Link:
         self.socket.close()
 
     @staticmethod
-    def _decode(data: bytes) -> dict[str, Any]:
+    def _decode(data: memoryview) -> dict[str, Any]:
         if not data:
             raise LinkClosed("link closed: the other end has gone")
         message = msgpack.unpackb(data, raw=False)

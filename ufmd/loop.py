@@ -14,7 +14,9 @@ afresh after the gap instead of differencing across it.
 
 A fault latches and the loop goes on: every cycle in FAULT reads the device (so the operator sees
 the arm), keeps the output safe and records the cycle, until an explicit reset. A device that is
-gone (HalDisconnected) is not touched again until the daemon has reconnected it (`hal_lost`).
+gone (HalDisconnected) is not touched again (`hal_lost`), and a reset is refused: reopening it
+would zero its incremental encoder where the arm happens to stand, shifting every limit, so that
+is a restart of the daemon, an operator's act, after which it comes up IDLE.
 """
 
 from __future__ import annotations
@@ -202,8 +204,9 @@ class ControlLoop:
         self.last_y = math.nan
         self.gains_revision = 0  # counts the gain sets applied since start
         self.gains_since_cycle = 0  # the cycle the active gains act from
-        self.hal_lost = False  # the device is gone: the loop leaves it alone until reconnected
+        self.hal_lost = False  # the device is gone: the loop leaves it alone for the rest of the run
         self.hal_errors = 0  # HAL calls that raised, over the run
+        self.changes = 0  # faults and applied commands so far: which of two reports of the state is newer
         self.on_transition: TransitionHook | None = None
         self.slack: Callable[[], None] | None = None  # work for after the write (the bus link)
         self.slack_errors = 0
@@ -216,8 +219,12 @@ class ControlLoop:
         started = time.perf_counter_ns()
         supervisor = self.supervisor
         state_before = supervisor.state
-        sample = self._sense()
-        r, u = self._act(sample)
+        try:
+            sample = self._sense()
+            r, u = self._act(sample)
+        except Exception as exc:  # a bug, not the rig: it must fault the loop, never end it
+            sample, r, u = None, math.nan, self._safe_volts
+            self._fault(f"internal error in the cycle: {type(exc).__name__}: {exc}")
         finished = time.perf_counter_ns()
         y, accel = (sample.hub_angle_rad, sample.tip_accel_mps2) if sample is not None else (math.nan, math.nan)
         self.last_u = u
@@ -306,6 +313,7 @@ class ControlLoop:
             self.events.put(LoopEvent(self.cycle_index, "fault", reason))
 
     def _transition(self) -> None:
+        self.changes += 1
         if self.on_transition is not None:
             sup = self.supervisor
             self.on_transition(sup.state, sup.fault_reason, self.cycle_index)
@@ -359,7 +367,10 @@ class ControlLoop:
                 detail = "stopped"
             elif isinstance(command, Reset):
                 if self.hal_lost:
-                    raise TransitionError("reset: the device is disconnected; the daemon reconnects it by itself, reset once it is back")
+                    raise TransitionError(
+                        "reset: the device is disconnected; once it is back, restart the daemon "
+                        "(systemctl restart ufmd): it opens the device again, with the hub angle 0 where the arm stands"
+                    )
                 sup.reset()
                 self.pid.reset()
                 detail = "reset"
@@ -368,6 +379,7 @@ class ControlLoop:
         except TransitionError as exc:
             command.reply.complete(False, str(exc), self.cycle_index)
             return
+        self.changes += 1
         self.events.put(LoopEvent(self.cycle_index, "command", detail))
         command.reply.complete(True, detail, self.cycle_index, self.gains_revision)
 

@@ -93,7 +93,10 @@ def _number(message: Mapping[str, Any], key: str) -> float:
     value = message[key]
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise MessageError(f"{key} = {value!r}: expected a number")
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:  # an integer too large for a float (JSON allows them)
+        raise MessageError(f"{key}: expected a finite number, got an integer of {len(str(value))} digits") from None
     if not math.isfinite(value):
         raise MessageError(f"{key} = {value!r}: expected a finite number")
     return value

@@ -1,8 +1,9 @@
-"""What the configured model says a gain set would do, before the rig does it: the daemon's own
-loop (the same composition, PID, supervisor and reference) on the simulated twin of the rig
-([sim]: its model, sensors, flexible mode and disturbance), run in virtual time over the
-configured reference. The bus process asks it about every requested gain set and puts what it
-finds in the reply as a warning; the gains are applied all the same (the operator decides).
+"""What the configured model says a gain set would do on the rig: the daemon's own loop (the
+same composition, PID, supervisor and reference) on the simulated twin of the rig ([sim]: its
+model, sensors, flexible mode and disturbance, but none of its scheduled faults), run in virtual
+time over the configured reference. The bus process asks it about every accepted gain set and
+puts what it finds in the reply, as a warning when it faulted; the gains are applied all the same,
+at once (the operator decides).
 
 A run of the study's 21 s reference at 100 Hz takes a few tens of milliseconds.
 """
@@ -37,7 +38,8 @@ SKIPPED = Prediction(note="no prediction: the predictor is busy with earlier req
 
 class TripPredictor:
     def __init__(self, config: Config) -> None:
-        self.twin = dataclasses.replace(config, hal=HalConfig(backend="sim"))
+        sim = {k: v for k, v in config.backend_tables.get("sim", {}).items() if k != "faults"}  # the model, not a test's faults
+        self.twin = dataclasses.replace(config, hal=HalConfig(backend="sim"), backend_tables={"sim": sim})
         reference = config.reference.build()
         self.horizon_s = reference.duration_s or DEFAULT_HORIZON_S
         self.cycles = math.ceil(self.horizon_s / config.loop.period_s)

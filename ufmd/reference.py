@@ -190,6 +190,10 @@ class Disturbance:
 NO_DISTURBANCE = Disturbance(shape="none")
 
 
+MAX_TIME_S = 86_400.0  # a day: the latest start and the longest period a reference may have
+MAX_FREQUENCY_HZ = 100.0  # far above the hub's bandwidth
+
+
 @dataclass(frozen=True)
 class ReferenceConfig:
     """The [reference] table: which waveform and its parameters."""
@@ -205,6 +209,13 @@ class ReferenceConfig:
         kinds = ("bang-bang", "step", "square", "sine", "hold")
         if self.kind not in kinds:
             raise ValueError(f"kind = {self.kind!r}: expected one of {', '.join(kinds)}")
+        # Bounds far beyond any experiment on the rig, so that no request can overflow the law.
+        if not 0.0 <= self.start_s <= MAX_TIME_S:
+            raise ValueError(f"start_s = {self.start_s!r}: expected 0 .. {MAX_TIME_S:g} s")
+        if not 0.0 < self.period_s <= MAX_TIME_S:
+            raise ValueError(f"period_s = {self.period_s!r}: expected > 0 and <= {MAX_TIME_S:g} s")
+        if not 0.0 < self.frequency_hz <= MAX_FREQUENCY_HZ:
+            raise ValueError(f"frequency_hz = {self.frequency_hz!r}: expected > 0 and <= {MAX_FREQUENCY_HZ:g} Hz")
 
     def build(self) -> Reference:
         if self.kind == "bang-bang":

@@ -294,6 +294,7 @@ class ControlThread:
         self.report = RtReport(())
         self.started = threading.Event()  # the set-up is applied (or failed): the loop runs now
         self.done = threading.Event()
+        self.error: BaseException | None = None  # what ended the loop, if not its own stop
         self._thread = threading.Thread(target=self._run, name="ufmd-control", daemon=True)
 
     def start(self) -> RtReport:
@@ -302,8 +303,8 @@ class ControlThread:
         self.started.wait()
         return self.report
 
-    def join(self) -> None:
-        self._thread.join()
+    def join(self, timeout_s: float | None = None) -> None:
+        self._thread.join(timeout_s)
 
     def _run(self) -> None:
         try:
@@ -311,6 +312,8 @@ class ControlThread:
                 self.report = rt.report
                 self.started.set()
                 self.loop.run(self.clock, self.should_stop, self.max_cycles, in_slack=rt.in_slack)
+        except BaseException as exc:  # kept for the daemon, which must not call this end clean
+            self.error = exc
         finally:
             self.loop.hal.safe()
             self.started.set()

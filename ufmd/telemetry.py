@@ -45,17 +45,18 @@ def buffer_bytes(capacity: int) -> int:
 class TelemetryRing:
     """`seq` counts every cycle ever pushed; cycle i lives at index i & (capacity - 1)."""
 
-    def __init__(self, capacity: int, buffer: Any = None) -> None:
+    def __init__(self, capacity: int, buffer: Any = None, reader: bool = False) -> None:
+        """`buffer`: shared memory to live in (a new ring's is zeroed); `reader`: another process
+        writes it (the buffer may be read-only)."""
         size = capacity_for(capacity)
         self.capacity = size
         self._mask = size - 1
         self._buffer = buffer if buffer is not None else bytearray(buffer_bytes(size))
         header = np.ndarray((2,), dtype=np.int64, buffer=self._buffer, offset=0)
         self._header = header
-        if buffer is None:
-            header[1] = size
-        elif int(header[1]) not in (0, size):
-            raise ValueError(f"the shared ring holds {int(header[1])} entries, not {size}")
+        if reader:
+            if int(header[1]) != size:
+                raise ValueError(f"the shared ring holds {int(header[1])} entries, not {size}")
         else:
             header[1] = size
         offset = _HEADER_BYTES
@@ -93,9 +94,9 @@ class TelemetryRing:
         idx = np.arange(start, end) & self._mask
         out = {name: column[idx] for name, column in self.columns.items()}
         out["seq"] = np.arange(start, end)
-        overwritten = self.seq - self.capacity  # a writer that lapped us during the copy
-        if overwritten > start:
-            keep = out["seq"] >= overwritten
+        overwritten = self.seq - self.capacity  # entries at or below it may be written over now
+        if overwritten >= start:
+            keep = out["seq"] > overwritten
             out = {k: v[keep] for k, v in out.items()}
         return out
 
@@ -115,6 +116,6 @@ class SharedRing:
 
 
 def attach(fd: int, capacity: int) -> TelemetryRing:
-    """The ring another process shares through `fd` (read it, never push)."""
-    mapping = mmap.mmap(fd, buffer_bytes(capacity_for(capacity)), prot=mmap.PROT_READ | mmap.PROT_WRITE)
-    return TelemetryRing(capacity, memoryview(mapping))
+    """The ring another process shares through `fd`, mapped read-only."""
+    mapping = mmap.mmap(fd, buffer_bytes(capacity_for(capacity)), prot=mmap.PROT_READ)
+    return TelemetryRing(capacity, memoryview(mapping), reader=True)
