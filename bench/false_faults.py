@@ -8,7 +8,9 @@ Each run is the real `ufmd run` (its bus on a loopback port, its real-time set-u
 kept moving by a sine reference, `--burners` CPU-burning processes beside it, and `--pauses`
 SIGSTOP/SIGCONT pauses of 20-80 ms of the daemon's control process at random moments (seeded),
 as a busy host would inflict. `serial`: 100 Hz over the emulated serial board
-(`ufmd sim-device serial`, wall clock) in another process; `sim`: 1 kHz on the simulated rig.
+(`ufmd sim-device serial`, wall clock) in another process, at SCHED_FIFO 70 as a hardware board
+answers whatever the host runs (without it, the burners starve the board itself: 5 of its replies
+in a row came later than 7.5 ms once in the first seconds of a run); `sim`: 1 kHz on the simulated rig.
 A row per run: faults (the target is none), and what was counted instead (late wakes, missed
 periods, cycles without a sample, overruns).
 
@@ -44,6 +46,7 @@ SUMMARY = re.compile(
     r"wake p50 (?P<wake50>[\d.]+) us, p99 (?P<wake99>[\d.]+) us, max (?P<wakemax>[\d.]+) us"
 )
 FAULT_LINE = re.compile(r"cycle (\d+): fault: (.*)")
+BOARD_FIFO_PRIORITY = 70
 
 
 def free_port() -> int:
@@ -66,7 +69,8 @@ def burners(count: int) -> Iterator[None]:
 @contextlib.contextmanager
 def serial_board(tmp: Path, device_toml: str = "") -> Iterator[tuple[subprocess.Popen, Path]]:
     link = tmp / "board"
-    command = [*UFMD, "sim-device", "serial", "--link", str(link)]
+    # SCHED_FIFO below the daemon's 80: the emulated board answers as hardware would, whatever the burners do.
+    command = [*UFMD, "sim-device", "serial", "--link", str(link), "--fifo-priority", str(BOARD_FIFO_PRIORITY)]
     if device_toml:
         (tmp / "device.toml").write_text(device_toml)
         command += ["--config", str(tmp / "device.toml")]

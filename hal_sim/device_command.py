@@ -46,6 +46,8 @@ def register(subparsers: Any) -> None:
         link.add_argument("--config", type=Path, help="TOML file with a [device] table (DeviceConfig)")
         link.add_argument("--lockstep", action="store_true", help="step the rig once per read (virtual-time daemons)")
         link.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: at a signal)")
+        link.add_argument("--fifo-priority", type=int, default=0, metavar="P",
+                          help="run the device's thread under SCHED_FIFO P (as hardware: host load cannot slow it)")
 
 
 def _device_config(args: argparse.Namespace) -> Any:
@@ -76,7 +78,7 @@ def _run_serial(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(f"ufmd sim-device: error: cannot make the link {args.link}: {exc.strerror}", file=sys.stderr)
         return 2
-    with board as device:
+    with board.start(args.fifo_priority) as device:
         link = f" (link {args.link})" if args.link else ""
         print(f"ufmd sim-device: serial DAQ on {device.port}{link}, clock {device.daq.config.clock}", flush=True)
         return _serve(device, args.duration)
@@ -86,7 +88,7 @@ def _run_can(args: argparse.Namespace) -> int:
     from hal_sim.can_device import CanDevice
 
     config = _device_config(args)
-    with CanDevice(config, args.channel, args.node_id, args.interface) as device:
+    with CanDevice(config, args.channel, args.node_id, args.interface).start(args.fifo_priority) as device:
         print(
             f"ufmd sim-device: CAN DAQ node {args.node_id} on {args.interface}:{args.channel}, clock {config.clock}",
             flush=True,

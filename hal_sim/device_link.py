@@ -10,7 +10,9 @@ from __future__ import annotations
 import abc
 import heapq
 import itertools
+import logging
 import math
+import os
 import threading
 import time
 from typing import Any, Iterable
@@ -22,6 +24,8 @@ from hal_sim.link_faults import LinkFaults
 #: The longest the thread waits for a frame before it looks at the watchdog and its faults again.
 MAX_WAIT_S = 0.02
 #: How long close() waits for the thread.
+log = logging.getLogger("ufmd.sim_device")
+
 JOIN_TIMEOUT_S = 5.0
 
 
@@ -34,9 +38,13 @@ class DeviceLink(abc.ABC):
         self._order = itertools.count()
         self._stop = threading.Event()
         self._left = False
+        self._fifo_priority = 0
         self._thread = threading.Thread(target=self._run, name=thread_name, daemon=True)
 
-    def start(self) -> DeviceLink:
+    def start(self, fifo_priority: int = 0) -> DeviceLink:
+        """Start the device's thread; with `fifo_priority`, under SCHED_FIFO at that priority, as
+        hardware would answer whatever else the host runs (refused: logged, run anyway)."""
+        self._fifo_priority = fifo_priority
         self._thread.start()
         return self
 
@@ -48,7 +56,7 @@ class DeviceLink(abc.ABC):
         self._release()
 
     def __enter__(self) -> DeviceLink:
-        return self.start()
+        return self if self._thread.ident is not None else self.start()  # started already, or now
 
     def __exit__(self, *exc: object) -> None:
         self.close()
@@ -93,6 +101,11 @@ class DeviceLink(abc.ABC):
     # -- the thread --------------------------------------------------------------------------
 
     def _run(self) -> None:
+        if self._fifo_priority:
+            try:
+                os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(self._fifo_priority))
+            except OSError as exc:
+                log.warning("emulated device: SCHED_FIFO %d refused (%s); running without", self._fifo_priority, exc.strerror)
         try:
             while not self._stop.is_set():
                 if self.faults.disconnected and not self._left:
