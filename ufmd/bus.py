@@ -41,7 +41,7 @@ from ufmd.bus_config import BusConfig, Keys
 from ufmd.link import Link
 from ufmd.messages import Format, MessageError
 from ufmd.pid import GainBounds, PidGains
-from ufmd.predict import SKIPPED, Prediction, PredictionWorker
+from ufmd.predict import LATE, SKIPPED, Prediction, PredictionWorker
 from ufmd.safety import State
 from ufmd.store import IoWorker
 from ufmd.telemetry import TelemetryRing
@@ -50,6 +50,7 @@ log = logging.getLogger("ufmd.bus")
 
 RECHECK_S = 0.001  # after a change of state, how soon the ring is looked at again for its sample
 REPLY_TIMEOUT_S = 5.0  # a request the control loop has not answered by then is answered for it
+PREDICTION_WAIT_S = 1.0  # how long an applied gain set's reply waits for its prediction
 MAX_BATCH = 1000  # samples in one telemetry message at most
 STATE_NAMES = tuple(s.name for s in State)
 
@@ -99,6 +100,7 @@ class _Pending:
     gains: PidGains | None = None  # a gains request; None for a command
     prediction: Prediction | None = Prediction()  # what the model says of requested gains; None: still running
     reply: dict[str, Any] | None = None  # the control loop's, once it came
+    replied_s: float = 0.0  # when it came
     audit: dict[str, Any] = field(default_factory=dict)
 
 
@@ -347,6 +349,7 @@ class Bus:
         if pending is None:
             return
         pending.reply = reply
+        pending.replied_s = time.monotonic()
         self._changed(reply["changes"], state=reply["state"], reference=reply["reference"])  # fresh at once
         if reply["ok"] and pending.gains is not None:
             revision = reply["gains_revision"]
@@ -392,12 +395,12 @@ class Bus:
         if not self._pending:
             return
         now = time.monotonic()
-        for request_id in [i for i, p in self._pending.items() if now - p.sent_s > REPLY_TIMEOUT_S]:
-            pending = self._pending[request_id]
-            if pending.reply is not None:  # only the prediction is late: answer without it
-                pending.prediction = Prediction(note=f"no prediction within {REPLY_TIMEOUT_S:g} s")
-                self._answer(request_id)
-            else:
+        for request_id, pending in list(self._pending.items()):
+            if pending.reply is not None:
+                if now - pending.replied_s > PREDICTION_WAIT_S:  # applied; only the prediction is late
+                    pending.prediction = LATE
+                    self._answer(request_id)
+            elif now - pending.sent_s > REPLY_TIMEOUT_S:
                 del self._pending[request_id]
                 self._answer_for_the_loop(pending, f"no answer from the control loop within {REPLY_TIMEOUT_S:g} s: "
                                           "the request may or may not have been applied; ask for the status", "unknown")

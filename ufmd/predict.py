@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import queue
 import threading
 import warnings
@@ -26,7 +25,6 @@ from ufmd.pid import PidGains
 from ufmd.safety import State
 
 DEFAULT_HORIZON_S = 21.0  # for a reference without a length of its own: the study's run
-PREDICTION_NICE = 10  # the worker thread's niceness
 
 
 @dataclass(frozen=True)
@@ -36,6 +34,7 @@ class Prediction:
 
 
 SKIPPED = Prediction(note="no prediction: the predictor is busy with earlier requests")
+LATE = Prediction(note="no prediction yet: it takes longer than the reply may wait on this host")
 
 
 class TripPredictor:
@@ -111,10 +110,6 @@ class PredictionWorker:
         return finished
 
     def _run(self) -> None:
-        try:  # the bus's own work, and everything else the rig PC runs, before a prediction
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), PREDICTION_NICE)
-        except OSError:
-            pass
         while (gains := self._queue.get()) is not None:
             try:
                 result = self._predict(gains)
