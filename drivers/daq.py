@@ -70,7 +70,10 @@ class DaqConfig:
     # compute and write within the period. A later one is a miss (ufmd.safety: counted, budgeted).
     exchange_timeout_s: float | None = None
     open_timeout_s: float = 2.0  # how long open() waits for the handshake reply
-    watchdog_s: float = 0.1  # the device drives its output safe after this long without an output frame
+    # The device drives its output safe after this long without an output frame: the backstop
+    # for a host that is gone, so longer than the host's own budget for a late wake ([safety]
+    # max_late_s, 0.2 s), which faults first, with its reason, when the host is only slow.
+    watchdog_s: float = 0.25
     zero_at_open: bool = True  # the hub angle is 0 where it stands at open(); else the device's own zero
     encoder_counts_per_rev: int = 8192
     dac_range_volts: tuple[float, float] = (-10.0, 10.0)

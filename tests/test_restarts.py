@@ -92,7 +92,7 @@ def test_the_last_line_claims_a_safe_output_only_when_the_device_confirms_it():
             hal.safe()
             said = confirm_safe(hal, lost=False)
             assert said.startswith("output NOT confirmed safe: HalTimeout")
-            assert said.endswith("the device's own watchdog makes it safe 100 ms after the last frame")
+            assert said.endswith("the device's own watchdog makes it safe 250 ms after the last frame")
             assert "NOT confirmed safe: the device is disconnected" in confirm_safe(hal, lost=True)
         finally:
             hal.close()
