@@ -120,8 +120,8 @@ class Bus:
         audit: IoWorker | None = None,
         predictions: PredictionWorker | None = None,
     ) -> None:
-        """`status`: the control process's first snapshot (ufmd.bus_link.loop_status);
-        `predictions`: what the configured model says of a gain set ("" when nothing trips)."""
+        """`status`: the control process's first snapshot (ufmd.daemon.status_snapshot);
+        `predictions`: the worker that runs requested gains on the simulated twin."""
         self.config = config
         self.keys = Keys(config.key_prefix)
         self.session = session
