@@ -138,3 +138,11 @@ def test_a_run_on_a_reference_without_segments_ends_with_its_summary(tmp_path):
     result = ufmd("run", "--config", str(cfg), "--duration", "5", "--virtual-time")
     assert result.returncode == 0, result.stderr
     assert "MSE" in result.stdout and "loop: 500 cycles" in result.stdout
+
+
+@pytest.mark.parametrize("command", ["run", "check-config", "model", "gains", "status", "cmd", "watch", "identify",
+                                     "tune", "sim-device"])
+def test_every_sub_command_has_a_working_help(command):
+    result = ufmd(command, "--help")
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith(f"usage: ufmd {command}")

@@ -24,7 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, help="folder for gains.toml, summary.md/.json and figures")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--objective", choices=CRITERIA, default="mse")
-    p.add_argument("--overshoot-weight", type=float, default=0.0, help="cost added per % of overshoot")
+    p.add_argument("--overshoot-weight", type=float, default=0.0, help="cost added per %% of overshoot")
     p.add_argument("--saturation-weight", type=float, default=0.0, help="cost added per fraction of time saturated")
     p.add_argument("--population", type=int, help="default 10 (the study's)")
     p.add_argument("--generations", type=int, help="default 150 (the study's)")
