@@ -2,6 +2,8 @@
 
     .venv/bin/python bench/bus.py [--rounds 20] [--round-seconds 3]
 
+    .venv/bin/python bench/bus.py --load burner   # the same rounds, loaded by a CPU burner instead
+
 The daemon's loop at 1 kHz on the simulated rig, in its control thread with the daemon's
 real-time set-up, with its bus process on a loopback port (the daemon's own `start_bus`: the
 control process holds no Zenoh; the bus reads telemetry from shared memory). Another process alternates, round by round,
@@ -45,6 +47,19 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def burn(start_at: float, rounds: int, round_s: float) -> None:
+    """`--load burner`: the loaded rounds burn a CPU instead (what any busy neighbour costs the
+    loop on this machine, for comparison). Prints the JSON line `main` expects, without traffic."""
+    for k in range(rounds):
+        begin = start_at + k * round_s
+        while time.monotonic() < begin:
+            time.sleep(0.001)
+        while k % 2 == 1 and time.monotonic() < begin + round_s:
+            pass
+    print(json.dumps({"received": 0, "lost": 0, "gain_requests": 0, "gain_replies": 0, "status_queries": 0,
+                      "bus": {"telemetry_lost": 0, "publish_errors": 0}, "rtt_p50_ms": None, "rtt_p99_ms": None}))
 
 
 def load(endpoint: str, start_at: float, rounds: int, round_s: float) -> None:
@@ -109,12 +124,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rounds", type=int, default=20, help="rounds, alternately idle and loaded (even)")
     parser.add_argument("--round-seconds", type=float, default=3.0)
-    parser.add_argument("--role", choices=["daemon", "load"], default="daemon", help=argparse.SUPPRESS)
+    parser.add_argument("--load", choices=["bus", "burner"], default="bus",
+                        help="what loads the loaded rounds: a Zenoh client (default), or a CPU burner (the machine's floor)")
+    parser.add_argument("--role", choices=["daemon", "load", "burner"], default="daemon", help=argparse.SUPPRESS)
     parser.add_argument("--endpoint", help=argparse.SUPPRESS)
     parser.add_argument("--start-at", type=float, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.role == "load":
         load(args.endpoint, args.start_at, args.rounds, args.round_seconds)
+        return
+    if args.role == "burner":
+        burn(args.start_at, args.rounds, args.round_seconds)
         return
     warnings.simplefilter("ignore", ModelWarning)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -135,7 +155,8 @@ def main() -> None:
     report = control.start()
     start_at = time.monotonic() + 3.0  # time for the load process to connect
     loader = subprocess.Popen(
-        [sys.executable, __file__, "--role", "load", "--endpoint", endpoint, "--start-at", str(start_at),
+        [sys.executable, __file__, "--role", "load" if args.load == "bus" else "burner", "--endpoint", endpoint,
+         "--start-at", str(start_at),
          "--rounds", str(args.rounds), "--round-seconds", str(args.round_seconds)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONWARNINGS": "ignore"},
     )
@@ -178,7 +199,8 @@ def main() -> None:
         (wi, ci), (wl, cl) = per_round[k - 1], per_round[k]
         ratios_wake.append(np.percentile(wl, 99) / np.percentile(wi, 99))
         ratios_compute.append(np.percentile(cl, 99) / np.percentile(ci, 99))
-    print(f"loop at 1 kHz on the simulated rig, bus on {endpoint}; kernel {os.uname().release}, {os.cpu_count()} cpus")
+    print(f"loop at 1 kHz on the simulated rig, bus on {endpoint}; loaded rounds: {args.load}; "
+          f"kernel {os.uname().release}, {os.cpu_count()} cpus")
     print(report.summary())
     for name, parity in (("idle  ", 0), ("loaded", 1)):
         wake = np.concatenate([per_round[k][0] for k in range(parity, args.rounds, 2)])
@@ -189,6 +211,8 @@ def main() -> None:
     print(f"median of {len(ratios_wake)} per-round ratios loaded/idle: wake p99 {np.median(ratios_wake):.2f} "
           f"(range {min(ratios_wake):.2f}-{max(ratios_wake):.2f}), compute p99 {np.median(ratios_compute):.2f} "
           f"(range {min(ratios_compute):.2f}-{max(ratios_compute):.2f}); target <= 1.25")
+    if args.load == "burner":
+        return
     loaded_s = args.rounds // 2 * args.round_seconds
     print(f"telemetry over {loaded_s:g} s of loaded rounds: {seen['received']} samples received, {seen['lost']} lost "
           f"(bus side: {seen['bus']['telemetry_lost']} overwritten before publishing, {seen['bus']['publish_errors']} errors)")
