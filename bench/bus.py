@@ -2,12 +2,15 @@
 
     .venv/bin/python bench/bus.py [--rounds 20] [--round-seconds 3]
 
-    .venv/bin/python bench/bus.py --load burner   # the same rounds, loaded by a CPU burner instead
+    .venv/bin/python bench/bus.py --load subscriber   # the loaded rounds: a telemetry subscriber only
+    .venv/bin/python bench/bus.py --load requests     # the loaded rounds: the request flood only
+    .venv/bin/python bench/bus.py --load burner       # the same rounds, loaded by a CPU burner instead
 
 The daemon's loop at 1 kHz on the simulated rig, in its control thread with the daemon's
 real-time set-up, with its bus process on a loopback port (the daemon's own `start_bus`: the
 control process holds no Zenoh; the bus reads telemetry from shared memory). Another process alternates, round by round,
-between idle and loaded: a telemetry subscriber, 100 gain requests and 50 status queries a second.
+between idle and loaded: a telemetry subscriber, 100 gain requests and 50 status queries a second
+(`--load bus`, the default), or one of the two (`subscriber`, `requests`).
 This VM's stalls come in bursts that last seconds, so one quiet run against one loaded run says
 more about the machine than about the bus: the rounds interleave, and the ratio printed is the
 median over pairs of neighbouring rounds of loaded p99 / idle p99 (target <= 1.25), next to the
@@ -62,8 +65,9 @@ def burn(start_at: float, rounds: int, round_s: float) -> None:
                       "bus": {"telemetry_lost": 0, "publish_errors": 0}, "rtt_p50_ms": None, "rtt_p99_ms": None}))
 
 
-def load(endpoint: str, start_at: float, rounds: int, round_s: float) -> None:
-    """The client side, in its own process; odd rounds are loaded. Prints one JSON line."""
+def load(endpoint: str, start_at: float, rounds: int, round_s: float, subscribe: bool, ask: bool) -> None:
+    """The client side, in its own process; odd rounds are loaded, by a telemetry subscriber
+    (`subscribe`) and/or the request flood (`ask`). Prints one JSON line."""
     from ufmd import messages
     from ufmd.client import Client
     from ufmd.pid import PidGains
@@ -78,12 +82,12 @@ def load(endpoint: str, start_at: float, rounds: int, round_s: float) -> None:
                 time.sleep(0.001)
             if k % 2 == 0:
                 continue  # idle round: nothing subscribed, nothing asked
-            subscriber = client.subscribe_telemetry(depth=4096)
+            subscriber = client.subscribe_telemetry(depth=4096) if subscribe else None
             pending: list[tuple[float, object]] = []
             next_seq = None
             tick = 0
             while (now := time.monotonic()) < begin + round_s:
-                while (sample := subscriber.try_recv()) is not None:
+                while subscriber is not None and (sample := subscriber.try_recv()) is not None:
                     batch = client.decode_sample(sample)
                     if next_seq is not None and batch["seq"] > next_seq:
                         lost += batch["seq"] - next_seq
@@ -96,7 +100,7 @@ def load(endpoint: str, start_at: float, rounds: int, round_s: float) -> None:
                     else:
                         rtt_ms.append((time.monotonic() - t_sent) * 1e3)
                 pending = still
-                if now < begin + tick / 200:  # a 200 Hz schedule: gains every 2nd tick, status every 4th
+                if not ask or now < begin + tick / 200:  # a 200 Hz schedule: gains every 2nd tick, status every 4th
                     time.sleep(0.0002)
                     continue
                 if tick % 2 == 0:
@@ -107,7 +111,8 @@ def load(endpoint: str, start_at: float, rounds: int, round_s: float) -> None:
                     client.session.get(client.keys.status, timeout=2.0)
                     status_queries += 1
                 tick += 1
-            subscriber.undeclare()
+            if subscriber is not None:
+                subscriber.undeclare()
             end = time.monotonic() + 2.0
             while pending and time.monotonic() < end:
                 pending = [(t, h) for t, h in pending if h.try_recv() is None]
@@ -124,14 +129,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rounds", type=int, default=20, help="rounds, alternately idle and loaded (even)")
     parser.add_argument("--round-seconds", type=float, default=3.0)
-    parser.add_argument("--load", choices=["bus", "burner"], default="bus",
-                        help="what loads the loaded rounds: a Zenoh client (default), or a CPU burner (the machine's floor)")
-    parser.add_argument("--role", choices=["daemon", "load", "burner"], default="daemon", help=argparse.SUPPRESS)
+    parser.add_argument("--load", choices=["bus", "subscriber", "requests", "burner"], default="bus",
+                        help="what loads the loaded rounds: a Zenoh client subscribing and flooding requests "
+                        "(default), one of the two, or a CPU burner (the machine's floor)")
+    parser.add_argument("--role", choices=["daemon", "bus", "subscriber", "requests", "burner"], default="daemon",
+                        help=argparse.SUPPRESS)
     parser.add_argument("--endpoint", help=argparse.SUPPRESS)
     parser.add_argument("--start-at", type=float, help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if args.role == "load":
-        load(args.endpoint, args.start_at, args.rounds, args.round_seconds)
+    if args.role in ("bus", "subscriber", "requests"):
+        load(args.endpoint, args.start_at, args.rounds, args.round_seconds,
+             subscribe=args.role != "requests", ask=args.role != "subscriber")
         return
     if args.role == "burner":
         burn(args.start_at, args.rounds, args.round_seconds)
@@ -155,7 +163,7 @@ def main() -> None:
     report = control.start()
     start_at = time.monotonic() + 3.0  # time for the load process to connect
     loader = subprocess.Popen(
-        [sys.executable, __file__, "--role", "load" if args.load == "bus" else "burner", "--endpoint", endpoint,
+        [sys.executable, __file__, "--role", args.load, "--endpoint", endpoint,
          "--start-at", str(start_at),
          "--rounds", str(args.rounds), "--round-seconds", str(args.round_seconds)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONWARNINGS": "ignore"},
@@ -214,10 +222,12 @@ def main() -> None:
     if args.load == "burner":
         return
     loaded_s = args.rounds // 2 * args.round_seconds
-    print(f"telemetry over {loaded_s:g} s of loaded rounds: {seen['received']} samples received, {seen['lost']} lost "
-          f"(bus side: {seen['bus']['telemetry_lost']} overwritten before publishing, {seen['bus']['publish_errors']} errors)")
-    print(f"gain requests: {seen['gain_replies']}/{seen['gain_requests']} answered; request -> reply (applied) "
-          f"p50 {seen['rtt_p50_ms']:.2f} ms, p99 {seen['rtt_p99_ms']:.2f} ms; {seen['status_queries']} status queries")
+    if args.load != "requests":
+        print(f"telemetry over {loaded_s:g} s of loaded rounds: {seen['received']} samples received, {seen['lost']} lost "
+              f"(bus side: {seen['bus']['telemetry_lost']} overwritten before publishing, {seen['bus']['publish_errors']} errors)")
+    if seen["gain_requests"]:
+        print(f"gain requests: {seen['gain_replies']}/{seen['gain_requests']} answered; request -> reply (applied) "
+              f"p50 {seen['rtt_p50_ms']:.2f} ms, p99 {seen['rtt_p99_ms']:.2f} ms; {seen['status_queries']} status queries")
 
 
 if __name__ == "__main__":
