@@ -225,10 +225,10 @@ def main() -> None:
     if args.load != "requests":
         print(f"telemetry over {loaded_s:g} s of loaded rounds: {seen['received']} samples received, {seen['lost']} lost "
               f"(bus side: {seen['bus']['telemetry_lost']} overwritten before publishing, {seen['bus']['publish_errors']} errors)")
-    if seen["gain_replies"]:
+    if seen["gain_requests"]:
+        rtt = (f"p50 {seen['rtt_p50_ms']:.2f} ms, p99 {seen['rtt_p99_ms']:.2f} ms" if seen["gain_replies"] else "-")
         print(f"gain requests: {seen['gain_replies']}/{seen['gain_requests']} answered; request -> reply (applied) "
-              f"p50 {seen['rtt_p50_ms']:.2f} ms, p99 {seen['rtt_p99_ms']:.2f} ms; {seen['status_queries']} status queries")
-
+              f"{rtt}; {seen['status_queries']} status queries")
 
 if __name__ == "__main__":
     main()
