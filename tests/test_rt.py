@@ -23,7 +23,8 @@ from ufmd.rt import ControlThread, RealTime, RtConfig, RtReport, SlackCollector,
 
 def quiet(**steps: object) -> RtConfig:
     """Only the steps named: nothing process-wide that would outlive a test unless asked for."""
-    off = RtConfig(fifo_priority=0, lock_memory=False, prefault_heap_bytes=0, gc_policy="default", cpu_dma_latency=False)
+    off = RtConfig(fifo_priority=0, lock_memory=False, prefault_heap_bytes=0, gc_policy="default", cpu_dma_latency=False,
+                   companion_priority=0)
     return dataclasses.replace(off, **steps)
 
 
@@ -238,3 +239,64 @@ def test_the_loop_calls_in_slack_once_per_cycle():
     system.loop.run(VirtualClock(), lambda: False, max_cycles=25, in_slack=lambda: calls.append(system.loop.stats.cycles))
     system.hal.close()
     assert calls == list(range(1, 26))
+
+
+def test_the_other_threads_run_below_the_loop_and_go_back_on_exit():
+    """A thread at normal priority that holds the GIL must not be preempted by a neighbour."""
+    other = threading.Thread(target=threading.Event().wait, args=(30,), daemon=True)
+    other.start()
+    seen: dict[str, object] = {}
+
+    def body() -> None:
+        with RealTime(quiet(fifo_priority=10, companion_priority=3)) as setup:
+            seen.update(report=setup.report, policy=os.sched_getscheduler(other.native_id),
+                        priority=os.sched_getparam(other.native_id).sched_priority,
+                        own=os.sched_getparam(threading.get_native_id()).sched_priority)
+
+    thread = threading.Thread(target=body)
+    thread.start()
+    thread.join(timeout=30)
+    if not seen["report"].fifo:
+        pytest.skip(f"SCHED_FIFO refused here: {seen['report'].summary()}")
+    assert step(seen["report"], "companions").outcome == "obtained"
+    assert seen["policy"] == os.SCHED_FIFO | os.SCHED_RESET_ON_FORK and seen["priority"] == 3 and seen["own"] == 10
+    assert os.sched_getscheduler(other.native_id) == os.SCHED_OTHER  # given back with the set-up
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+
+
+def test_refused_companions_are_reported_and_leave_every_thread_alone(monkeypatch):
+    real = os.sched_setscheduler
+
+    def refuse_others(tid, policy, param):
+        if tid != threading.get_native_id() and policy != os.SCHED_OTHER:
+            raise PermissionError(errno.EPERM, "Operation not permitted")
+        real(tid, policy, param)
+
+    monkeypatch.setattr(rt.os, "sched_setscheduler", refuse_others)
+    report = apply_in_thread(RealTime(quiet(fifo_priority=10, companion_priority=3)))
+    if not report.fifo:
+        pytest.skip(f"SCHED_FIFO refused here: {report.summary()}")
+    companions = step(report, "companions")
+    assert companions.outcome == "refused" and "needs CAP_SYS_NICE or LimitRTPRIO>=3" in companions.detail
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+
+
+def test_a_loop_refused_fifo_never_has_its_companions_above_it(monkeypatch):
+    def refuse(*_):
+        raise PermissionError(errno.EPERM, "Operation not permitted")
+
+    monkeypatch.setattr(rt.os, "sched_setscheduler", refuse)
+    report = apply_in_thread(RealTime(quiet(fifo_priority=10, companion_priority=3)))
+    assert step(report, "fifo").outcome == "refused" and step(report, "companions").outcome == "off"
+
+
+@pytest.mark.parametrize("fifo, companion", [(10, 10), (10, 11), (80, -1)])
+def test_companions_must_stay_below_the_loop(fifo, companion):
+    with pytest.raises(ValueError, match="companion_priority"):
+        RtConfig(fifo_priority=fifo, companion_priority=companion)
+
+
+def test_no_fifo_for_the_loop_means_none_for_the_others():
+    assert RtConfig(fifo_priority=0).companion_priority == 1  # accepted, and unused:
+    report = apply_in_thread(RealTime(quiet(fifo_priority=0, companion_priority=1)))
+    assert step(report, "companions").outcome == "off"

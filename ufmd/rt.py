@@ -22,6 +22,13 @@ work never runs at real-time priority):
 4. `/dev/cpu_dma_latency` held open with 0 written: the CPUs stay out of deep idle states.
 5. CPU affinity of the control thread.
 6. SCHED_FIFO with the configured priority.
+7. The process's other threads (the main thread's supervision, the I/O and watchdog threads)
+   under SCHED_FIFO at a priority below the loop's (`companion_priority`, 1): each of them takes
+   the GIL now and then, and one that a busy neighbour at normal priority preempts while it holds
+   the GIL stalls the loop behind it for as long as the neighbour runs (a priority inversion:
+   five 1 kHz cycles in a row overran so, with a few CPU-bound processes beside the daemon).
+   With SCHED_RESET_ON_FORK, so that the processes and threads they start later (the bus
+   process) run at normal priority.
 
 Each step that the system refuses is reported as refused with the reason and what would grant
 it; the loop runs anyway. `RealTime` undoes the process-wide steps on exit.
@@ -29,6 +36,7 @@ it; the loop runs anyway. `RealTime` undoes the process-wide steps on exit.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import errno
 import gc
@@ -56,12 +64,16 @@ class RtConfig:
     prefault_heap_bytes: int = 8 << 20  # heap touched once and kept resident; 0 skips
     gc_policy: Literal["slack", "default"] = "slack"  # "slack": frozen, collected after the write
     cpu_dma_latency: bool = True  # hold /dev/cpu_dma_latency at 0 us
+    companion_priority: int = 1  # SCHED_FIFO priority of the process's other threads; 0 (or no FIFO) leaves them alone
 
     def __post_init__(self) -> None:
         if not 0 <= self.fifo_priority <= 99:
             raise ValueError(f"fifo_priority = {self.fifo_priority}: expected 0 (off) .. 99")
         if any(cpu < 0 for cpu in self.cpus) or len(set(self.cpus)) != len(self.cpus):
             raise ValueError(f"cpus = {list(self.cpus)}: expected distinct CPU numbers >= 0")
+        if self.companion_priority < 0 or (self.fifo_priority and self.companion_priority >= self.fifo_priority):
+            raise ValueError(f"companion_priority = {self.companion_priority}: expected 0 (off) .. "
+                             f"{max(self.fifo_priority - 1, 0)}, below the control thread's fifo_priority")
         if self.prefault_heap_bytes < 0:
             raise ValueError(f"prefault_heap_bytes = {self.prefault_heap_bytes}: expected >= 0")
         if self.gc_policy not in ("slack", "default"):
@@ -70,7 +82,7 @@ class RtConfig:
 
 @dataclass(frozen=True)
 class Step:
-    key: str  # "mlock", "prefault", "gc", "dma_latency", "affinity", "fifo"
+    key: str  # "mlock", "prefault", "gc", "dma_latency", "affinity", "fifo", "companions"
     label: str  # what was asked for, as an operator reads it
     outcome: Outcome
     detail: str = ""  # what was obtained, or why not and what would grant it
@@ -209,6 +221,29 @@ def set_fifo(priority: int, tid: int) -> Step:
     return Step("fifo", label, "obtained")
 
 
+def raise_companions(priority: int, control_tid: int) -> tuple[Step, tuple[int, ...]]:
+    """SCHED_FIFO `priority` for the process's other Python threads; the ids it raised."""
+    label = f"other threads SCHED_FIFO {priority}"
+    tids = tuple(t.native_id for t in threading.enumerate() if t.native_id not in (None, control_tid))
+    raised: list[int] = []
+    try:
+        for tid in tids:
+            os.sched_setscheduler(tid, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
+            raised.append(tid)
+    except OSError as exc:
+        lower_companions(tuple(raised))
+        hints = {errno.EPERM: f"needs CAP_SYS_NICE or LimitRTPRIO>={priority}"}
+        return Step("companions", label, "refused", _why(exc, hints)), ()
+    return Step("companions", label, "obtained", f"{len(tids)} threads"), tids
+
+
+def lower_companions(tids: tuple[int, ...]) -> None:
+    """Back to SCHED_OTHER (threads that have ended since are passed over)."""
+    for tid in tids:
+        with contextlib.suppress(ProcessLookupError):
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+
+
 class SlackCollector:
     """The collector's generational schedule (gc.get_threshold), run only when the loop calls
     it after a cycle: gc.get_count() counts since the last collection of each generation."""
@@ -228,14 +263,16 @@ class SlackCollector:
 
 
 class RealTime:
-    """Applies the set-up to the calling thread on enter; on exit closes the latency request,
-    gives the collector back and unlocks memory."""
+    """Applies the set-up to the calling thread (and the priority of the others) on enter; on
+    exit lowers the others again, closes the latency request, gives the collector back and
+    unlocks memory."""
 
     def __init__(self, config: RtConfig, libc: Libc | None = None, dma_latency_path: Path = CPU_DMA_LATENCY) -> None:
         self.config = config
         self._libc = libc
         self._dma_latency_path = dma_latency_path
         self._dma_fd: int | None = None
+        self._companions: tuple[int, ...] = ()
         self.report = RtReport(())
         self.in_slack: Callable[[], None] | None = None
 
@@ -258,12 +295,20 @@ class RealTime:
         else:
             steps.append(Step("dma_latency", "cpu_dma_latency", "off"))
         steps.append(set_affinity(cfg.cpus, tid) if cfg.cpus else Step("affinity", "CPU affinity", "off"))
-        steps.append(set_fifo(cfg.fifo_priority, tid) if cfg.fifo_priority else Step("fifo", "SCHED_FIFO", "off"))
+        fifo = set_fifo(cfg.fifo_priority, tid) if cfg.fifo_priority else Step("fifo", "SCHED_FIFO", "off")
+        steps.append(fifo)
+        if cfg.companion_priority and fifo.outcome == "obtained":  # never above a loop that is not FIFO
+            step, self._companions = raise_companions(cfg.companion_priority, tid)
+            steps.append(step)
+        else:
+            steps.append(Step("companions", "other threads SCHED_FIFO", "off"))
         self.report = RtReport(tuple(steps))
         self._libc = libc
         return self
 
     def __exit__(self, *_: object) -> None:
+        lower_companions(self._companions)
+        self._companions = ()
         if self._dma_fd is not None:
             os.close(self._dma_fd)
             self._dma_fd = None
