@@ -143,10 +143,11 @@ def run_daemon(config: Path, duration_s: float, pauses: int, seed: int, record: 
     return Run(daemon.returncode, out_path.read_text(), err_path.read_text())
 
 
-def campaign(name: str, runs: int, minutes: float, pauses: int, burner_count: int, seed: int) -> None:
+def campaign(name: str, runs: int, minutes: float, pauses: int, burner_count: int, seed: int, rt_toml: str = "") -> None:
     rate = "100 Hz, emulated serial board in another process" if name == "serial" else "1 kHz, simulated rig"
     print(f"campaign {name}: {runs} runs x {minutes:g} min at {rate}; {burner_count} CPU burners, "
-          f"{pauses} pauses of 20-80 ms each; kernel {os.uname().release}, {os.cpu_count()} cpus", flush=True)
+          f"{pauses} pauses of 20-80 ms each; kernel {os.uname().release}, {os.cpu_count()} cpus"
+          + (f"; {' '.join(rt_toml.split())}" if rt_toml else ""), flush=True)
     print("run | faults | cycles | late wakes | missed periods | cycles without a sample | overruns | wake p99 / max (us) | fault reasons")
     totals = {"faults": 0, "late": 0, "missed": 0, "misses": 0, "overruns": 0}
     for k in range(runs):
@@ -154,7 +155,7 @@ def campaign(name: str, runs: int, minutes: float, pauses: int, burner_count: in
             tmp = Path(t)
             with (serial_board(tmp) if name == "serial" else contextlib.nullcontext((None, None))) as (_, port):
                 config = tmp / "ufmd.toml"
-                config.write_text(daemon_toml(name, tmp, port))
+                config.write_text(daemon_toml(name, tmp, port, rt_toml))
                 result = run_daemon(config, minutes * 60, pauses, seed + k)
         s = result.summary()
         reasons = "; ".join(text for _, text in result.faults()) or "-"
@@ -238,10 +239,13 @@ def main() -> None:
     parser.add_argument("--burners", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--true-faults", action="store_true")
+    parser.add_argument("--companion-priority", type=int, metavar="P",
+                        help="the daemon's [rt] companion_priority (default: its own default; 0 leaves its other threads at normal priority)")
     args = parser.parse_args()
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # a stopped campaign still ends its burners and boards
     if args.campaign:
-        campaign(args.campaign, args.runs, args.minutes, args.pauses, args.burners, args.seed)
+        rt_toml = "" if args.companion_priority is None else f"[rt]\ncompanion_priority = {args.companion_priority}\n"
+        campaign(args.campaign, args.runs, args.minutes, args.pauses, args.burners, args.seed, rt_toml)
     if args.true_faults:
         true_faults(args.burners)
     if not (args.campaign or args.true_faults):
