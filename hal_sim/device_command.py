@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 import signal
 import sys
 import threading
@@ -81,7 +82,7 @@ def _run_serial(args: argparse.Namespace) -> int:
     with board.start(args.fifo_priority) as device:
         link = f" (link {args.link})" if args.link else ""
         print(f"ufmd sim-device: serial DAQ on {device.port}{link}, clock {device.daq.config.clock}", flush=True)
-        return _serve(device, args.duration)
+        return _serve(device, args.duration, args.fifo_priority)
 
 
 def _run_can(args: argparse.Namespace) -> int:
@@ -100,11 +101,13 @@ def _run_can(args: argparse.Namespace) -> int:
                 file=sys.stderr,
                 flush=True,
             )
-        return _serve(device, args.duration)
+        return _serve(device, args.duration, args.fifo_priority)
 
 
-def _serve(device: Any, duration_s: float | None) -> int:
+def _serve(device: Any, duration_s: float | None, fifo_priority: int) -> int:
     """Run until a signal, the duration, or a failure of the device's thread."""
+    if fifo_priority:
+        _watch_under_fifo()
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     end_s = math.inf if duration_s is None else time.monotonic() + duration_s
@@ -125,3 +128,13 @@ def _serve(device: Any, duration_s: float | None) -> int:
         print(f"ufmd sim-device: error: the device failed: {device.error!r}", file=sys.stderr)
         return 1
     return 0
+
+
+def _watch_under_fifo() -> None:
+    """This thread takes the GIL at every check; preempted by a busy neighbour while it holds
+    it, it would hold up the device's SCHED_FIFO thread behind it. SCHED_FIFO 1 (below the
+    device's thread) keeps normal-priority processes from preempting it."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(1))
+    except OSError as exc:
+        print(f"ufmd sim-device: note: SCHED_FIFO 1 refused for the watching thread ({exc.strerror})", file=sys.stderr)
