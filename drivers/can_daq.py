@@ -14,7 +14,7 @@ from typing import Any, Callable
 
 import can
 
-from drivers.can_protocol import (
+from ufmd.protocol.can_frames import (
     CAN_ERR_ACK,
     CAN_ERR_BUSOFF,
     CanIds,
@@ -30,7 +30,7 @@ from drivers.can_protocol import (
 )
 from drivers.daq import DaqConfig, DaqHal
 from drivers.errors import BusError, BusOff
-from drivers.messages import Message
+from ufmd.protocol.messages import Message
 from ufmd.hal import HalCorruptFrame, HalDisconnected
 
 #: How long a send may wait for room in the controller's transmit queue.

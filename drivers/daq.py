@@ -1,7 +1,7 @@
 """The driver logic both DAQ links share, as python-can's BusABC shares it between interfaces:
 the handshake and its checks, sequence numbers, deadlines, scaling, and the device's status.
 
-A link (serial_daq, can_daq) only moves messages: it connects, sends one `drivers.messages`
+A link (serial_daq, can_daq) only moves messages: it connects, sends one `ufmd.protocol.messages`
 message, and hands back the next message from the device before a deadline.
 
 The cycle: `read()` sends a ReadRequest and waits, until the exchange's deadline, for the
@@ -19,7 +19,7 @@ import time
 from dataclasses import dataclass
 
 from drivers.errors import DeviceMismatch, SequenceGap, WatchdogTripped
-from drivers.facts import (
+from ufmd.protocol.facts import (
     DEV_ACCEL_SATURATED,
     DEV_DAC_FAULT,
     DEV_ENCODER_FAULT,
@@ -30,8 +30,8 @@ from drivers.facts import (
     PROTOCOL_VERSION,
     DeviceFacts,
 )
-from drivers.messages import SEQ_MODULUS, Command, Hello, HelloReply, Message, ReadRequest, SampleReply, Safe
-from drivers.scaling import Scaling
+from ufmd.protocol.messages import SEQ_MODULUS, Command, Hello, HelloReply, Message, ReadRequest, SampleReply, Safe
+from ufmd.protocol.scaling import Scaling
 from drivers.unwrap import Unwrapper
 from ufmd.typed import ConfigError
 from ufmd.hal import (

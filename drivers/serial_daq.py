@@ -18,8 +18,8 @@ from typing import Any, Callable
 import serial
 
 from drivers.daq import DaqConfig, DaqHal
-from drivers.messages import Message
-from drivers.serial_protocol import FrameError, FrameSplitter, decode, encode
+from ufmd.protocol.messages import Message
+from ufmd.protocol.serial_frames import FrameError, FrameSplitter, decode, encode
 from ufmd.hal import HalCorruptFrame, HalDisconnected, HalTimeout
 
 READ_CHUNK_BYTES = 4096

@@ -15,8 +15,8 @@ from typing import Iterable
 
 import can
 
-from drivers.can_protocol import CAN_ERR_ACK, CAN_ERR_BUSOFF, CanIds, CanProtocolError, Frame, decode, encode
-from drivers.messages import Command, Hello, Message, ReadRequest, Safe
+from ufmd.protocol.can_frames import CAN_ERR_ACK, CAN_ERR_BUSOFF, CanIds, CanProtocolError, Frame, decode, encode
+from ufmd.protocol.messages import Command, Hello, Message, ReadRequest, Safe
 from hal_sim.daq_device import DeviceConfig
 from hal_sim.device_link import DeviceLink
 

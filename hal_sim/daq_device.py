@@ -1,5 +1,5 @@
 """The firmware of an emulated DAQ board, whatever its link: it answers the messages of
-drivers.messages from the simulated rig (hal_sim.simhal: the same ARX plant, flexible mode,
+ufmd.protocol.messages from the simulated rig (hal_sim.simhal: the same ARX plant, flexible mode,
 disturbance, DAC and sensors as `ufmd run --sim`), and keeps the device-side watchdog.
 
 The rig's clock is either the wall clock ("wall": the plant runs on in real time, as the real
@@ -16,7 +16,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Literal
 
-from drivers.facts import (
+from ufmd.protocol.facts import (
     ACCEL_CODE_MAX,
     ACCEL_CODE_MIN,
     DEV_ACCEL_SATURATED,
@@ -27,8 +27,8 @@ from drivers.facts import (
     PROTOCOL_VERSION,
     DeviceFacts,
 )
-from drivers.messages import SEQ_MODULUS, Command, Hello, HelloReply, Message, ReadRequest, SampleReply, Safe
-from drivers.scaling import Scaling
+from ufmd.protocol.messages import SEQ_MODULUS, Command, Hello, HelloReply, Message, ReadRequest, SampleReply, Safe
+from ufmd.protocol.scaling import Scaling
 from hal_sim.simhal import SimHal, SimRigConfig
 from ufmd.hal import STATUS_ACCEL_SATURATED
 

@@ -17,7 +17,7 @@ import threading
 import time
 from typing import Any, Iterable
 
-from drivers.messages import Command, Message, Safe
+from ufmd.protocol.messages import Command, Message, Safe
 from hal_sim.daq_device import DeviceConfig, EmulatedDaq
 from hal_sim.link_faults import LinkFaults
 

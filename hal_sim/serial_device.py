@@ -14,8 +14,8 @@ import select
 import tty
 from typing import Iterable
 
-from drivers.messages import Message
-from drivers.serial_protocol import FrameError, FrameSplitter, decode, frame, pack, seal
+from ufmd.protocol.messages import Message
+from ufmd.protocol.serial_frames import FrameError, FrameSplitter, decode, frame, pack, seal
 from hal_sim.daq_device import DeviceConfig
 from hal_sim.device_link import DeviceLink
 

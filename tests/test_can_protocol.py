@@ -1,5 +1,5 @@
 """The CAN protocol: its frames round-trip, its decoder refuses all but its own layouts with
-CanProtocolError only, and drivers/ufm_daq.dbc decodes the same frames to the same values."""
+CanProtocolError only, and ufmd/protocol/ufm_daq.dbc decodes the same frames to the same values."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drivers.can_protocol import (
+from ufmd.protocol.can_frames import (
     SYNC_ID,
     CanIds,
     CanProtocolError,
@@ -23,11 +23,11 @@ from drivers.can_protocol import (
     encode,
     error_text,
 )
-from drivers.facts import DEV_OUTPUT_SAFE, DEV_WATCHDOG_TRIPPED, DeviceFacts
-from drivers.messages import Command, Hello, HelloReply, ReadRequest, SampleReply, Safe
-from drivers.scaling import Scaling
+from ufmd.protocol.facts import DEV_OUTPUT_SAFE, DEV_WATCHDOG_TRIPPED, DeviceFacts
+from ufmd.protocol.messages import Command, Hello, HelloReply, ReadRequest, SampleReply, Safe
+from ufmd.protocol.scaling import Scaling
 
-DBC = Path(__file__).resolve().parents[1] / "drivers" / "ufm_daq.dbc"
+DBC = Path(__file__).resolve().parents[1] / "ufmd" / "protocol" / "ufm_daq.dbc"
 FACTS = DeviceFacts(8192, 16, 12, -10000, 10000, 2048, 50000)
 NODE = CanIds(1)
 

@@ -12,7 +12,7 @@ import pytest
 from conditions import wait_until
 from drivers.daq import DaqConfig, facts_problems
 from drivers.errors import BusError, BusOff, DeviceMismatch, SequenceGap, WatchdogTripped
-from drivers.messages import HelloReply
+from ufmd.protocol.messages import HelloReply
 from drivers.serial_daq import SerialDaq
 from hal_factories import EXCHANGE_TIMEOUT_S, LINKS, PERIOD_S, can_config, driven, opened, serial_config
 from hal_sim.daq_device import DeviceConfig

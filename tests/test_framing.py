@@ -9,11 +9,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers import cobs
-from drivers.crc16 import CHECK, crc16
-from drivers.facts import DeviceFacts
-from drivers.messages import Command, Hello, HelloReply, ReadRequest, SampleReply, Safe
-from drivers.serial_protocol import (
+from ufmd.protocol import cobs
+from ufmd.protocol.crc16 import CHECK, crc16
+from ufmd.protocol.facts import DeviceFacts
+from ufmd.protocol.messages import Command, Hello, HelloReply, ReadRequest, SampleReply, Safe
+from ufmd.protocol.serial_frames import (
     MAX_ENCODED_BYTES,
     FrameError,
     FrameSplitter,

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from drivers.facts import DeviceFacts
+from ufmd.protocol.facts import DeviceFacts
 
 SEQ_MODULUS = 256
 
@@ -47,7 +47,7 @@ class ReadRequest:
 class SampleReply:
     seq: int  # the ReadRequest's
     command_seq: int  # the last Command or Safe applied
-    status: int  # drivers.facts DEV_* bits
+    status: int  # ufmd.protocol.facts DEV_* bits
     counts: int  # the encoder counter, modulo 2**encoder_bits
     accel_code: int  # signed 16-bit ADC code
     t_us: int  # the device's clock at sampling, in µs, modulo 2**32

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from drivers.facts import ACCEL_CODE_MAX, ACCEL_CODE_MIN, ACCEL_CODE_SPAN, DeviceFacts
+from ufmd.protocol.facts import ACCEL_CODE_MAX, ACCEL_CODE_MIN, ACCEL_CODE_SPAN, DeviceFacts
 
 
 class Scaling:

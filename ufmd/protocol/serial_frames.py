@@ -11,10 +11,10 @@ from __future__ import annotations
 import struct
 from typing import Callable
 
-from drivers import cobs
-from drivers.crc16 import crc16
-from drivers.facts import DeviceFacts
-from drivers.messages import Command, Hello, HelloReply, Message, ReadRequest, SampleReply, Safe
+from ufmd.protocol import cobs
+from ufmd.protocol.crc16 import crc16
+from ufmd.protocol.facts import DeviceFacts
+from ufmd.protocol.messages import Command, Hello, HelloReply, Message, ReadRequest, SampleReply, Safe
 
 DELIMITER = 0
 

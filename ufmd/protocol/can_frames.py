@@ -1,5 +1,5 @@
 """The CAN DAQ protocol's frames: identifiers, layouts, and reassembly (docs/can-protocol.md;
-drivers/ufm_daq.dbc describes node 1 for standard CAN tools).
+ufmd/protocol/ufm_daq.dbc describes node 1 for standard CAN tools).
 
 Classic CAN, 11-bit identifiers, little-endian fields. An identifier is a function code plus the
 node id (1..127), CANopen-style, except SYNC, which every node on the bus obeys. Lower
@@ -16,8 +16,8 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 
-from drivers.facts import DeviceFacts
-from drivers.messages import Command, Hello, HelloReply, Message, ReadRequest, SampleReply, Safe
+from ufmd.protocol.facts import DeviceFacts
+from ufmd.protocol.messages import Command, Hello, HelloReply, Message, ReadRequest, SampleReply, Safe
 
 SAFE_BASE = 0x080
 COMMAND_BASE = 0x100
