@@ -136,7 +136,7 @@ def exchange_times_us(link: str, cycles: int, period_s: float) -> np.ndarray:
         try:
             for k, _ in enumerate(paced(clock, cycles, period_s)):
                 began = time.perf_counter_ns()
-                hal.read()
+                hal.read(k * period_s)
                 hal.write(0.5)
                 times[k] = (time.perf_counter_ns() - began) / 1e3
         finally:

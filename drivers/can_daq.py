@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import ClassVar
 
 import can
 
@@ -39,7 +39,8 @@ SEND_TIMEOUT_S = 0.001
 
 @dataclass(frozen=True, kw_only=True)
 class CanDaqConfig(DaqConfig):
-    """The [can] table: which python-can interface and channel, and the node."""
+    """The [can] table: which python-can interface and channel, and the node (the session's
+    timing and the [can.ranges] sub-table are DaqConfig's)."""
 
     interface: str = "socketcan"  # any python-can interface name; "virtual" reaches only this process
     channel: str = "can0"
@@ -56,6 +57,10 @@ class CanDaqConfig(DaqConfig):
 
 
 class CanDaq(DaqHal):
+    """The CAN node's driver: the HAL contract over one node on a python-can bus."""
+
+    config_type: ClassVar[type] = CanDaqConfig
+
     def __init__(self, config: CanDaqConfig, period_s: float) -> None:
         label = f"can {config.interface}:{config.channel} node {config.node_id}"
         super().__init__(config, "can", label, period_s)
@@ -63,18 +68,6 @@ class CanDaq(DaqHal):
         self._bus: can.BusABC | None = None
         self._samples = SampleAssembler()
         self._replies = HelloReplyAssembler()
-
-    @classmethod
-    def from_config(
-        cls,
-        config: CanDaqConfig,
-        *,
-        period_s: float,
-        time_source_s: Callable[[], float] | None = None,
-        **context: Any,
-    ) -> CanDaq:
-        """The daemon's constructor; the node keeps its own clock, so `time_source_s` is unused."""
-        return cls(config, period_s)
 
     def _connect(self) -> None:
         config = self.config

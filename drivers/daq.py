@@ -4,7 +4,7 @@ the handshake and its checks, sequence numbers, deadlines, scaling, and the devi
 A link (serial_daq, can_daq) only moves messages: it connects, sends one `ufmd.protocol.messages`
 message, and hands back the next message from the device before a deadline.
 
-The cycle: `read()` sends a ReadRequest and waits, until the exchange's deadline, for the
+The cycle: `read(cycle_t_s)` sends a ReadRequest and waits, until the exchange's deadline, for the
 SampleReply that echoes it; `write(volts)` sends a Command and does not wait, so the motor gets
 its voltage as soon as it is computed; the next sample says which output frame the device
 applied last, which reveals a lost one. `safe()` sends a Safe frame. The device's watchdog
@@ -14,9 +14,8 @@ makes its output safe by itself when no output frame arrives in time (docs/*-pro
 from __future__ import annotations
 
 import abc
-import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from drivers.errors import DeviceMismatch, SequenceGap, WatchdogTripped
 from ufmd.protocol.facts import (
@@ -28,7 +27,9 @@ from ufmd.protocol.facts import (
     DEV_RX_ERROR,
     DEV_WATCHDOG_TRIPPED,
     PROTOCOL_VERSION,
+    WATCHDOG_MS_MAX,
     DeviceFacts,
+    dac_problems,
 )
 from ufmd.protocol.messages import SEQ_MODULUS, Command, Hello, HelloReply, Message, ReadRequest, SampleReply, Safe
 from ufmd.protocol.scaling import Scaling
@@ -38,11 +39,11 @@ from ufmd.hal import (
     STATUS_ACCEL_SATURATED,
     STATUS_DEVICE_SAFE,
     STATUS_ENCODER_FAULT,
+    DeviceRanges,
     Hal,
     HalCorruptFrame,
     HalDisconnected,
     HalError,
-    HalInfo,
     HalOutOfRange,
     HalTimeout,
     HalWriteError,
@@ -59,11 +60,12 @@ DEFAULT_TIMEOUT_PERIODS = 0.75
 
 @dataclass(frozen=True, kw_only=True)
 class DaqConfig:
-    """What both drivers' tables ([serial], [can]) share: timing, and the device the rig has.
+    """What both drivers' tables ([serial], [can]) share: the protocol session's timing, and in
+    a `ranges` sub-table ([serial.ranges], [can.ranges]) the device the rig has.
 
-    The device facts are stated here, not only learnt from the handshake, because the daemon
-    needs them before it opens the device (to check the PID's output limits against the DAC);
-    the handshake then checks that the device is the one configured.
+    The device's ranges are stated, not only learnt from the handshake, because the daemon needs
+    them before it opens the device (to check the PID's output limits against the DAC); the
+    handshake then checks that the device is the one configured.
     """
 
     # A read's deadline; None: 3/4 of the loop period, the latest a sample still leaves time to
@@ -75,31 +77,20 @@ class DaqConfig:
     # max_late_s, 0.2 s), which faults first, with its reason, when the host is only slow.
     watchdog_s: float = 0.25
     zero_at_open: bool = True  # the hub angle is 0 where it stands at open(); else the device's own zero
-    encoder_counts_per_rev: int = 8192
-    dac_range_volts: tuple[float, float] = (-10.0, 10.0)
-    dac_bits: int = 12
-    accel_range_mps2: float = 50.0
-    hub_angle_range_rad: float = 2.0 * math.pi  # what the mechanics allow; the encoder is unwrapped without limit
+    ranges: DeviceRanges = field(default_factory=DeviceRanges)
 
     def __post_init__(self) -> None:
         if self.exchange_timeout_s is not None and not 1e-5 <= self.exchange_timeout_s <= 10.0:
             raise ValueError(f"exchange_timeout_s = {self.exchange_timeout_s!r}: expected 1e-5 .. 10 s")
         if not 0.0 < self.open_timeout_s <= 60.0:
             raise ValueError(f"open_timeout_s = {self.open_timeout_s!r}: expected > 0 and <= 60 s")
-        if not 0.001 <= self.watchdog_s <= 65.535:
-            raise ValueError(f"watchdog_s = {self.watchdog_s!r}: expected 0.001 .. 65.535 s (whole ms)")
-        lo, hi = self.dac_range_volts
-        if not (-32.768 <= lo < hi <= 32.767):
+        if not 0.001 <= self.watchdog_s <= WATCHDOG_MS_MAX / 1000:
             raise ValueError(
-                f"dac_range_volts = {self.dac_range_volts}: expected (min, max), min < max, within ±32.767 V"
+                f"watchdog_s = {self.watchdog_s!r}: expected 0.001 .. {WATCHDOG_MS_MAX / 1000:g} s (whole ms)"
             )
-        if not 1 <= self.dac_bits <= 16:
-            raise ValueError(f"dac_bits = {self.dac_bits}: expected 1..16")
-        if self.encoder_counts_per_rev < 1:
-            raise ValueError(f"encoder_counts_per_rev = {self.encoder_counts_per_rev}: expected >= 1")
-        for name in ("accel_range_mps2", "hub_angle_range_rad"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} = {getattr(self, name)!r}: expected > 0")
+        problems = dac_problems(self.ranges.dac_bits, self.ranges.dac_range_volts)
+        if problems:
+            raise ValueError("ranges: " + "; ".join(problems))
 
     def check_period(self, period_s: float, table: str) -> None:
         """Refuse timing that cannot work at the loop period `period_s`."""
@@ -110,24 +101,20 @@ class DaqConfig:
             )
 
     def timeout_s(self, period_s: float) -> float:
+        """A read's deadline at the loop period `period_s`."""
         return self.exchange_timeout_s if self.exchange_timeout_s is not None else DEFAULT_TIMEOUT_PERIODS * period_s
 
-    def expected_facts(self) -> dict[str, int]:
-        """The handshake's facts that must equal the configuration's."""
-        lo, hi = self.dac_range_volts
-        return {
-            "encoder_counts_per_rev": self.encoder_counts_per_rev,
-            "dac_bits": self.dac_bits,
-            "dac_min_mv": round(lo * 1000),
-            "dac_max_mv": round(hi * 1000),
-            "accel_full_scale_mm_s2": round(self.accel_range_mps2 * 1000),
-        }
 
-    def info(self, name: str) -> HalInfo:
-        return HalInfo.symmetric(
-            name, self.encoder_counts_per_rev, self.hub_angle_range_rad, self.accel_range_mps2,
-            self.dac_range_volts, self.dac_bits, self.watchdog_s,
-        )
+def expected_facts(ranges: DeviceRanges) -> dict[str, int]:
+    """The handshake's facts that must equal the configured ranges."""
+    lo, hi = ranges.dac_range_volts
+    return {
+        "encoder_counts_per_rev": ranges.encoder_counts_per_rev,
+        "dac_bits": ranges.dac_bits,
+        "dac_min_mv": round(lo * 1000),
+        "dac_max_mv": round(hi * 1000),
+        "accel_full_scale_mm_s2": round(ranges.accel_range_mps2 * 1000),
+    }
 
 
 def facts_problems(config: DaqConfig, reply: HelloReply, watchdog_ms: int) -> list[str]:
@@ -136,7 +123,7 @@ def facts_problems(config: DaqConfig, reply: HelloReply, watchdog_ms: int) -> li
         return [f"the device speaks protocol version {reply.protocol_version}, this driver {PROTOCOL_VERSION}"]
     facts = reply.facts
     problems = facts.problems()
-    for name, expected in config.expected_facts().items():
+    for name, expected in expected_facts(config.ranges).items():
         reported = getattr(facts, name)
         if reported != expected:
             problems.append(f"{name}: the device reports {reported}, the configuration says {expected}")
@@ -158,13 +145,13 @@ class DaqHal(Hal):
         error messages (e.g. "serial /dev/ttyACM0")."""
         config.check_period(period_s, name)
         self.config = config
-        self.info = config.info(name)
+        self.info = config.ranges.info(name, config.watchdog_s)
         self.label = label
         self.period_s = period_s
         self.exchange_timeout_s = config.timeout_s(period_s)
         self._timeout_ns = round(self.exchange_timeout_s * 1e9)
         self._watchdog_ms = round(config.watchdog_s * 1000)
-        self._lo, self._hi = config.dac_range_volts
+        self._lo, self._hi = config.ranges.dac_range_volts
         self._open = False
         self._scaling: Scaling | None = None
         self._counts = Unwrapper(32)
@@ -200,6 +187,9 @@ class DaqHal(Hal):
     # -- the contract ----------------------------------------------------------------------------
 
     def open(self) -> None:
+        """Connect, then handshake: HELLO (again every HELLO_RETRY_S) until the device answers
+        within `open_timeout_s` (else HalTimeout), and refuse a device whose answer differs from
+        the configuration (DeviceMismatch); the link is released whenever open() fails. Blocks."""
         self.close()
         self._connect()
         try:
@@ -209,7 +199,11 @@ class DaqHal(Hal):
             raise
         self._open = True
 
-    def read(self) -> Sample:
+    def read(self, cycle_t_s: float) -> Sample:
+        """Send READ and wait, until the exchange's deadline, for the SAMPLE that echoes it; the
+        sample's time is the device's clock, so `cycle_t_s` is not used. Raises HalTimeout,
+        HalCorruptFrame or SequenceGap (transient), or the HalError that the device's status
+        bits say (docs/serial-protocol.md, Status bits)."""
         if not self._open:
             raise HalDisconnected(f"{self.label}: read() on a closed device")
         seq = (self._read_seq + 1) % SEQ_MODULUS
@@ -219,6 +213,8 @@ class DaqHal(Hal):
         return self._to_sample(self._await_sample(seq, deadline_ns))
 
     def write(self, volts: float) -> None:
+        """Send COMMAND with the DAC code of `volts` and return: the next sample says whether the
+        device applied it. HalOutOfRange outside the DAC's range; never waits for the device."""
         if not self._open:
             raise HalDisconnected(f"{self.label}: write() on a closed device")
         if not self._lo <= volts <= self._hi:  # also refuses NaN
@@ -229,6 +225,8 @@ class DaqHal(Hal):
         self._driving = True
 
     def safe(self) -> None:
+        """Send SAFE. Never raises: if the frame cannot go, the device's watchdog makes the
+        output safe."""
         if not self._open:
             return
         seq = (self._output_seq + 1) % SEQ_MODULUS
@@ -240,6 +238,7 @@ class DaqHal(Hal):
         self._driving = False
 
     def close(self) -> None:
+        """Send SAFE and release the link. Never raises; idempotent."""
         if self._open:
             self.safe()
             self._open = False

@@ -13,7 +13,7 @@ import os
 import select
 import time
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import ClassVar
 
 import serial
 
@@ -27,7 +27,8 @@ READ_CHUNK_BYTES = 4096
 
 @dataclass(frozen=True, kw_only=True)
 class SerialDaqConfig(DaqConfig):
-    """The [serial] table."""
+    """The [serial] table: the board's port and line rate (the session's timing and the
+    [serial.ranges] sub-table are DaqConfig's)."""
 
     port: str = ""  # e.g. /dev/serial/by-id/usb-…-if00 (stable across replugging) or /dev/ttyACM0
     baudrate: int = 1_000_000  # a USB CDC device ignores it; a USB-UART bridge needs the board's
@@ -41,24 +42,16 @@ class SerialDaqConfig(DaqConfig):
 
 
 class SerialDaq(DaqHal):
+    """The serial board's driver: the HAL contract over one serial port."""
+
+    config_type: ClassVar[type] = SerialDaqConfig
+
     def __init__(self, config: SerialDaqConfig, period_s: float) -> None:
         super().__init__(config, "serial", f"serial {config.port}", period_s)
         self.port = config.port
         self._serial: serial.Serial | None = None
         self._fd = -1
         self._splitter = FrameSplitter()
-
-    @classmethod
-    def from_config(
-        cls,
-        config: SerialDaqConfig,
-        *,
-        period_s: float,
-        time_source_s: Callable[[], float] | None = None,
-        **context: Any,
-    ) -> SerialDaq:
-        """The daemon's constructor; the device keeps its own clock, so `time_source_s` is unused."""
-        return cls(config, period_s)
 
     def _connect(self) -> None:
         try:

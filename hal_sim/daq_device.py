@@ -26,6 +26,7 @@ from ufmd.protocol.facts import (
     DEV_WATCHDOG_TRIPPED,
     PROTOCOL_VERSION,
     DeviceFacts,
+    dac_problems,
 )
 from ufmd.protocol.messages import SEQ_MODULUS, Command, Hello, HelloReply, Message, ReadRequest, SampleReply, Safe
 from ufmd.protocol.scaling import Scaling
@@ -55,11 +56,9 @@ class DeviceConfig:
             raise ValueError(f"encoder_bits = {self.encoder_bits}: expected 2..32")
         if not 0 <= self.encoder_start_count < 2**self.encoder_bits:
             raise ValueError(f"encoder_start_count = {self.encoder_start_count}: expected 0 .. 2**encoder_bits - 1")
-        if self.rig.dac_bits > 16:
-            raise ValueError(f"rig.dac_bits = {self.rig.dac_bits}: the protocols carry at most 16-bit DAC codes")
-        lo, hi = self.rig.dac_range_volts
-        if not (-32.768 <= lo and hi <= 32.767):
-            raise ValueError(f"rig.dac_range_volts = {self.rig.dac_range_volts}: the protocols carry ±32.767 V")
+        problems = dac_problems(self.rig.dac_bits, self.rig.dac_range_volts)
+        if problems:
+            raise ValueError("rig: " + "; ".join(problems))
 
     def facts(self) -> DeviceFacts:
         rig = self.rig
@@ -86,9 +85,9 @@ class EmulatedDaq:
         self.scaling = Scaling(self.facts)
         self._clock_s = clock_s
         self._started_s = clock_s()
-        rig_time = None if config.clock == "lockstep" else self._elapsed_s
-        self.rig = SimHal(config.rig, config.period_s, rig_time)
+        self.rig = SimHal(config.rig, config.period_s)
         self.rig.open()
+        self._rig_reads = 0
         self._counter_mask = (1 << config.encoder_bits) - 1
         self.configured = False
         self.watchdog_ms = 0
@@ -104,6 +103,12 @@ class EmulatedDaq:
 
     def _elapsed_s(self) -> float:
         return self._clock_s() - self._started_s
+
+    def _rig_time_s(self) -> float:
+        """The time the rig runs to at this read: one model sample per read in lockstep, else now."""
+        if self.config.clock == "lockstep":
+            return self._rig_reads * self.config.period_s
+        return self._elapsed_s()
 
     @property
     def output_is_safe(self) -> bool:
@@ -147,7 +152,8 @@ class EmulatedDaq:
         self.reads += 1
         if not self.configured:
             return SampleReply(seq, self.last_output_seq, DEV_NOT_CONFIGURED | DEV_OUTPUT_SAFE, 0, 0, 0)
-        sample = self.rig.read()
+        sample = self.rig.read(self._rig_time_s())
+        self._rig_reads += 1
         status = self._latched
         self._latched = 0
         if self.rig.output_is_safe:

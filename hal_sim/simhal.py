@@ -1,8 +1,8 @@
 """SimHal: the rig in software, behind the same contract as the DAQ drivers.
 
-The plant advances one model sample per `read()` when no time source is given (tests stepping
-the loop by hand), or to the time source's present when one is (the loop's real or virtual
-clock), so a late or skipped cycle lets the plant run on as the real arm would.
+The plant runs, one model sample per loop period, up to the cycle time each `read(cycle_t_s)`
+is given (time 0 is the first read after `open()`), so a late or skipped cycle lets the plant run
+on as the real arm would.
 
 The study's disturbance belongs to its experiment: it acts while the motor is driven, on a clock
 that starts at the first write after the output was safe (the start of a run), so that 17 s into
@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, ClassVar
 
 import numpy as np
 
@@ -27,9 +27,9 @@ from ufmd.hal import (
     STATUS_ACCEL_SATURATED,
     STATUS_DEVICE_SAFE,
     STATUS_OK,
+    DeviceRanges,
     Hal,
     HalDisconnected,
-    HalInfo,
     HalOutOfRange,
     HalTimeout,
     HalWriteError,
@@ -42,14 +42,11 @@ MAX_CATCH_UP_SAMPLES = 100_000
 
 
 @dataclass(frozen=True)
-class SimRigConfig:
+class SimRigConfig(DeviceRanges):
+    """The [sim] table: the rig's hardware (DeviceRanges' keys), its model, noise and faults."""
+
     model: str = "paper-fpa2"  # a preset name or a model file
     resample: bool = True  # ZOH-resample a model whose Ts differs from the loop period (else refuse)
-    encoder_counts_per_rev: int = 8192
-    dac_range_volts: tuple[float, float] = (-10.0, 10.0)
-    dac_bits: int = 12
-    accel_range_mps2: float = 50.0
-    hub_angle_range_rad: float = 2.0 * math.pi
     angle_noise_rad: float = 0.0  # std, added before quantisation
     accel_noise_mps2: float = 0.02  # std
     seed: int = 0
@@ -58,16 +55,7 @@ class SimRigConfig:
     faults: tuple[ScheduledFault, ...] = ()  # [[sim.faults]]: faults on the rig's clock
 
     def __post_init__(self) -> None:
-        if self.encoder_counts_per_rev < 1:
-            raise ValueError(f"encoder_counts_per_rev = {self.encoder_counts_per_rev}: expected >= 1")
-        lo, hi = self.dac_range_volts
-        if not lo < hi:
-            raise ValueError(f"dac_range_volts = {self.dac_range_volts}: expected (min, max) with min < max")
-        if not 1 <= self.dac_bits <= 24:
-            raise ValueError(f"dac_bits = {self.dac_bits}: expected 1..24")
-        for name in ("accel_range_mps2", "hub_angle_range_rad"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} = {getattr(self, name)!r}: expected > 0")
+        super().__post_init__()
         for name in ("angle_noise_rad", "accel_noise_mps2"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} = {getattr(self, name)!r}: expected >= 0")
@@ -86,23 +74,15 @@ def model_at_period(model: ArxModel, period_s: float, resample: bool) -> ArxMode
 
 
 class SimHal(Hal):
-    def __init__(
-        self,
-        config: SimRigConfig,
-        period_s: float,
-        time_source_s: Callable[[], float] | None = None,
-        model: ArxModel | None = None,
-    ) -> None:
+    config_type: ClassVar[type] = SimRigConfig
+
+    def __init__(self, config: SimRigConfig, period_s: float, model: ArxModel | None = None) -> None:
         self.config = config
         base = model if model is not None else load_model(config.model)
         self.model = model_at_period(base, period_s, config.resample)
         self.period_s = period_s
         self.faults = FaultInjector()
-        self.info = HalInfo.symmetric(
-            "sim", config.encoder_counts_per_rev, config.hub_angle_range_rad, config.accel_range_mps2,
-            config.dac_range_volts, config.dac_bits,
-        )
-        self._time_source = time_source_s
+        self.info = config.info("sim")
         self._max_code = 2**config.dac_bits - 1
         self._counts_per_rad = config.encoder_counts_per_rev / (2.0 * math.pi)
         self._plant = ArxPlant(self.model)
@@ -111,16 +91,11 @@ class SimHal(Hal):
         self._open = False
         self._reset_state()
 
-    @classmethod
-    def from_config(cls, config: SimRigConfig, *, period_s: float, time_source_s: Callable[[], float] | None = None) -> SimHal:
-        return cls(config, period_s, time_source_s)
-
     def _reset_state(self) -> None:
         self._plant.reset()
         self._flex.reset()
         self._k = 0  # model samples since open
-        self._started_reads = False
-        self._t0_s = 0.0
+        self._t0_s: float | None = None  # the cycle time of the first read since open: the plant's 0
         self._accel = 0.0
         self._stuck_count = 0
         self.faults.clear()
@@ -140,14 +115,13 @@ class SimHal(Hal):
 
     def open(self) -> None:
         self._reset_state()
-        self._t0_s = self._time_source() if self._time_source else 0.0
         self._open = True
 
-    def read(self) -> Sample:
+    def read(self, cycle_t_s: float) -> Sample:
         if not self._open:
             raise HalDisconnected("sim: read() on a closed device")
         faults = self.faults
-        self._advance()
+        self._advance(cycle_t_s)
         t_s = self._k * self.model.ts_s
         while self._fault_events and self._fault_events[0][0] <= t_s:
             _, _, fault, on = self._fault_events.pop(0)
@@ -200,14 +174,11 @@ class SimHal(Hal):
 
     # -- the plant --------------------------------------------------------------------------
 
-    def _advance(self) -> None:
-        """Run the plant up to the present (one sample per read without a time source)."""
-        if self._time_source is None:
-            target = self._k + 1 if self._started_reads else 0
-        else:
-            elapsed = self._time_source() - self._t0_s
-            target = max(self._k, int(math.floor(elapsed / self.model.ts_s + 1e-6)))
-        self._started_reads = True
+    def _advance(self, cycle_t_s: float) -> None:
+        """Run the plant up to the cycle time `cycle_t_s`, one model sample per loop period."""
+        if self._t0_s is None:
+            self._t0_s = cycle_t_s
+        target = max(self._k, int(math.floor((cycle_t_s - self._t0_s) / self.period_s + 1e-6)))
         if target - self._k > MAX_CATCH_UP_SAMPLES:
             self._k = target - MAX_CATCH_UP_SAMPLES
         input_volts = self.config.disturbance.input_volts

@@ -38,10 +38,10 @@ def test_a_standalone_serial_board_serves_a_driver_and_stops_on_sigterm(tmp_path
         assert ready.startswith("ufmd sim-device: serial DAQ on /dev/pts/") and "clock lockstep" in ready
         hal = SerialDaq(serial_config(str(link)), period_s=PERIOD_S)
         hal.open()
-        for _ in range(20):
-            hal.read()
+        for k in range(20):
+            hal.read(k * PERIOD_S)
             hal.write(1.0)
-        assert hal.read().hub_angle_rad > 0.0
+        assert hal.read(20 * PERIOD_S).hub_angle_rad > 0.0
         hal.close()
         board.send_signal(signal.SIGTERM)
         out, _ = board.communicate(timeout=10.0)

@@ -32,7 +32,9 @@ def test_the_example_configurations_parse_and_pick_their_driver(name, backend, c
         ("serial", {"port": "/dev/x", "parity": "N"}, r"\[serial\]: unknown key\(s\) parity"),
         ("serial", {"port": "/dev/x", "watchdog_s": 0.0}, r"watchdog_s = 0.0: expected 0.001 .. 65.535 s"),
         ("can", {"node_id": 200}, r"\[can\]: node_id = 200: expected 1..127"),
-        ("can", {"dac_range_volts": [10.0, -10.0]}, r"dac_range_volts = \(10.0, -10.0\): expected \(min, max\)"),
+        ("can", {"ranges": {"dac_range_volts": [10.0, -10.0]}}, r"dac_range_volts = \(10.0, -10.0\): expected \(min, max\)"),
+        ("serial", {"port": "/dev/x", "dac_bits": 12}, r"\[serial\]: unknown key\(s\) dac_bits; known: .*ranges"),
+        ("serial", {"port": "/dev/x", "ranges": {"dac_bits": 18}}, r"\[serial\]: ranges: dac_bits = 18: the protocols carry 1..16-bit"),
     ],
 )
 def test_bad_driver_tables_are_refused_with_where_and_why(backend, table, message):

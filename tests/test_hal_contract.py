@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
 
-from hal_factories import FACTORIES
-from ufmd.hal import Hal, HalError, HalOutOfRange, HalTimeout, Sample
+from hal_factories import FACTORIES, PERIOD_S
+from ufmd.hal import BACKENDS, Hal, HalError, HalOutOfRange, HalTimeout, Sample, backend_class
 
 
 @pytest.fixture(params=sorted(FACTORIES))
@@ -29,7 +30,7 @@ def test_info_is_coherent(hal_and_faults):
 def test_read_gives_finite_samples_with_advancing_time(hal_and_faults):
     hal, _ = hal_and_faults
     hal.open()
-    samples = [hal.read() for _ in range(5)]
+    samples = [hal.read(k * PERIOD_S) for k in range(5)]
     for s in samples:
         assert isinstance(s, Sample)
         assert math.isfinite(s.hub_angle_rad) and math.isfinite(s.tip_accel_mps2)
@@ -40,7 +41,7 @@ def test_read_gives_finite_samples_with_advancing_time(hal_and_faults):
 def test_write_within_range_and_refuse_outside(hal_and_faults):
     hal, _ = hal_and_faults
     hal.open()
-    hal.read()
+    hal.read(0.0)
     lo, hi = hal.info.dac_range_volts
     hal.write(0.5 * hi)
     with pytest.raises(HalOutOfRange):
@@ -54,10 +55,10 @@ def test_write_within_range_and_refuse_outside(hal_and_faults):
 def test_a_positive_voltage_turns_the_hub_positive(hal_and_faults):
     hal, _ = hal_and_faults
     hal.open()
-    start = hal.read().hub_angle_rad
-    for _ in range(50):
+    start = hal.read(0.0).hub_angle_rad
+    for k in range(1, 51):
         hal.write(2.0)
-        angle = hal.read().hub_angle_rad
+        angle = hal.read(k * PERIOD_S).hub_angle_rad
     assert angle > start + 10 * hal.info.encoder_resolution_rad
 
 
@@ -74,10 +75,10 @@ def test_safe_never_raises_even_closed_or_unopened(hal_and_faults):
 def test_timeout_is_a_hal_error_that_says_what_failed(hal_and_faults):
     hal, faults = hal_and_faults
     hal.open()
-    hal.read()
+    hal.read(0.0)
     faults.read_timeout()
     with pytest.raises(HalTimeout) as caught:
-        hal.read()
+        hal.read(PERIOD_S)
     assert isinstance(caught.value, HalError) and str(caught.value)
     faults.clear()
 
@@ -87,8 +88,25 @@ def test_read_after_close_is_an_error(hal_and_faults):
     hal.open()
     hal.close()
     with pytest.raises(HalError):
-        hal.read()
+        hal.read(0.0)
 
 
 def test_is_a_hal(hal_and_faults):
     assert isinstance(hal_and_faults[0], Hal)
+
+
+@pytest.mark.parametrize("name", sorted(BACKENDS))
+def test_every_backend_declares_its_configuration_and_is_built_from_it(name):
+    cls = backend_class(name)
+    assert issubclass(cls, Hal) and dataclasses.is_dataclass(cls.config_type)
+    assert cls.config_type.__dataclass_params__.frozen
+    with pytest.raises(TypeError, match=rf"{cls.__name__}.from_config: expected a {cls.config_type.__name__}, got dict"):
+        cls.from_config({}, period_s=PERIOD_S)
+
+
+def test_the_registry_refuses_a_class_that_is_no_backend(monkeypatch):
+    monkeypatch.setitem(BACKENDS, "info", ("ufmd.hal", "HalInfo"))
+    with pytest.raises(TypeError, match=r"'info': ufmd.hal.HalInfo is not a Hal with a dataclass config_type"):
+        backend_class("info")
+    with pytest.raises(ValueError, match=r"unknown HAL backend 'comedi'; known: can, info, serial, sim"):
+        backend_class("comedi")

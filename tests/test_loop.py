@@ -35,11 +35,11 @@ def test_a_late_wake_skips_or_catches_up_and_is_counted(policy, expect_index_jum
     read = system.hal.read
     stalled = []
 
-    def stall_once():
+    def stall_once(cycle_t_s):
         if loop.cycle_index == 50 and not stalled:
             stalled.append(True)
             clock.advance(loop.period_ns * 7 // 2)  # the cycle takes 3.5 periods
-        return read()
+        return read(cycle_t_s)
 
     system.hal.read = stall_once
     loop.run(clock, lambda: False, max_cycles=100)

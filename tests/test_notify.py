@@ -116,9 +116,9 @@ def test_watchdog_stops_while_the_loop_is_stalled_and_resumes_after(notify_socke
     gate.set()
     read = system.hal.read
 
-    def stallable_read():
+    def stallable_read(cycle_t_s):
         gate.wait()
-        return read()
+        return read(cycle_t_s)
 
     system.hal.read = stallable_read
     loop.inbox.put(Arm())

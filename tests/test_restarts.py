@@ -87,12 +87,12 @@ def test_the_last_line_claims_a_safe_output_only_when_the_device_confirms_it():
         hal.open()
         try:
             hal.safe()
-            assert confirm_safe(hal, lost=False) == "output safe (0 V, confirmed by the serial device)"
+            assert confirm_safe(hal, lost=False, cycle_t_s=0.0) == "output safe (0 V, confirmed by the serial device)"
             device.faults.drop_replies()  # the SAFE frame may have gone out; nothing says it was applied
             hal.safe()
-            said = confirm_safe(hal, lost=False)
+            said = confirm_safe(hal, lost=False, cycle_t_s=0.0)
             assert said.startswith("output NOT confirmed safe: HalTimeout")
             assert said.endswith("the device's own watchdog makes it safe 250 ms after the last frame")
-            assert "NOT confirmed safe: the device is disconnected" in confirm_safe(hal, lost=True)
+            assert "NOT confirmed safe: the device is disconnected" in confirm_safe(hal, lost=True, cycle_t_s=0.0)
         finally:
             hal.close()

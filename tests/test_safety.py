@@ -58,8 +58,8 @@ def test_an_encoder_fault_the_device_reports_is_a_fault():
     run_cycles(system.loop, 150)
     read = system.hal.read
 
-    def flagged() -> Sample:
-        s = read()
+    def flagged(cycle_t_s: float) -> Sample:
+        s = read(cycle_t_s)
         return Sample(s.t_s, s.hub_angle_rad, s.tip_accel_mps2, s.status | STATUS_ENCODER_FAULT)
 
     system.hal.read = flagged
@@ -85,7 +85,8 @@ def test_leaving_the_angle_limits_is_a_fault():
 def test_a_stale_sample_is_a_fault():
     system = sim_system()
     run_cycles(system.loop, 120)
-    system.hal._time_source = lambda: 1.19  # the device's clock stops: the same sample again
+    read = system.hal.read
+    system.hal.read = lambda cycle_t_s: read(1.19)  # the device's clock stops: the same sample again
     assert run_until_fault(system, 10) == 3  # three repeats of the last sample
     assert_faulted_this_cycle(system, "sample stale")
 
@@ -95,10 +96,10 @@ def test_consecutive_overruns_beyond_the_budget_are_a_fault():
     clock = VirtualClock()
     read = system.hal.read
 
-    def slow_read():
+    def slow_read(cycle_t_s):
         if system.loop.cycle_index > 120:
             clock.advance(system.loop.period_ns * 3 // 2)  # each cycle takes 1.5 periods
-        return read()
+        return read(cycle_t_s)
 
     system.hal.read = slow_read
     system.loop.run(clock, should_stop=lambda: system.loop.supervisor.state is State.FAULT, max_cycles=400)
@@ -165,10 +166,10 @@ def test_sim_dac_quantises_and_zero_is_exact():
 def test_sim_encoder_is_quantised_to_counts():
     hal = SimHal(SimRigConfig(encoder_counts_per_rev=1000), period_s=0.01)
     hal.open()
-    hal.read()
-    for _ in range(30):
+    hal.read(0.0)
+    for k in range(1, 31):
         hal.write(3.0)
-        angle = hal.read().hub_angle_rad
+        angle = hal.read(k * 0.01).hub_angle_rad
     counts = angle / (2 * math.pi / 1000)
     assert counts == pytest.approx(round(counts), abs=1e-9)
 
@@ -177,7 +178,7 @@ def test_sim_noise_is_seeded():
     def accel_trace(seed):
         hal = SimHal(dataclasses.replace(SimRigConfig(), seed=seed), period_s=0.01)
         hal.open()
-        return [hal.read().tip_accel_mps2 for _ in range(20)]
+        return [hal.read(k * 0.01).tip_accel_mps2 for k in range(20)]
 
     assert accel_trace(1) == accel_trace(1)
     assert accel_trace(1) != accel_trace(2)

@@ -88,11 +88,11 @@ def stall_at(system, clock: VirtualClock, cycle: int, seconds: float) -> None:
     read = system.hal.read
     done = []
 
-    def stalling_read():
+    def stalling_read(cycle_t_s):
         if system.loop.cycle_index == cycle and not done:
             done.append(True)
             clock.advance(round(seconds * 1e9))
-        return read()
+        return read(cycle_t_s)
 
     system.hal.read = stalling_read
 
@@ -149,10 +149,10 @@ def test_a_real_jump_after_a_stall_still_latches_in_its_cycle():
     stall_at(system, clock, 1030, 0.05)
     read = system.hal.read
 
-    def jump_after_the_stall():
+    def jump_after_the_stall(cycle_t_s):
         if system.loop.cycle_index == 1080:  # the first cycle after the stall: 50 ms have passed
             system.hal.faults.encoder_jump(1.2)  # more than 20 rad/s for 50 ms allows
-        return read()
+        return read(cycle_t_s)
 
     system.hal.read = jump_after_the_stall
     system.loop.run(clock, lambda: system.loop.supervisor.state is State.FAULT, max_cycles=1500)
@@ -165,7 +165,7 @@ def test_a_gone_device_latches_at_once_and_is_left_alone_until_reconnected():
     loop = system.loop
     run_cycles(loop, 150)
     calls = []
-    system.hal.read = lambda: calls.append("read") or (_ for _ in ()).throw(HalDisconnected("sim: unplugged"))
+    system.hal.read = lambda cycle_t_s: calls.append("read") or (_ for _ in ()).throw(HalDisconnected("sim: unplugged"))
     loop.cycle()
     assert loop.supervisor.state is State.FAULT and "HalDisconnected: sim: unplugged" in loop.supervisor.fault_reason
     assert loop.hal_lost and system.hal.output_is_safe

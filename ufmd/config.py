@@ -153,5 +153,4 @@ def backend_config(config: Config) -> Any:
         cls = backend_class(name)
     except ValueError as exc:
         raise ConfigError(f"{config.source}: [hal] backend = {name!r}: {exc}") from None
-    config_cls = typing.get_type_hints(cls.from_config)["config"]
-    return build(config_cls, config.backend_tables.get(name, {}), f"{config.source}: [{name}]")
+    return build(cls.config_type, config.backend_tables.get(name, {}), f"{config.source}: [{name}]")

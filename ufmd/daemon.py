@@ -70,9 +70,8 @@ class System:
 
 def build_system(config: Config, virtual_time: bool, shared_ring: bool = False) -> System:
     period_s = config.loop.period_s
-    timebase = Timebase()
     hal_cls = backend_class(config.hal.backend)
-    hal = hal_cls.from_config(backend_config(config), period_s=period_s, time_source_s=lambda: timebase.now_s)
+    hal = hal_cls.from_config(backend_config(config), period_s=period_s)
     dac_lo, dac_hi = hal.info.dac_range_volts
     if not (dac_lo <= config.pid.output_min_volts and config.pid.output_max_volts <= dac_hi):
         raise ConfigError(
@@ -86,7 +85,7 @@ def build_system(config: Config, virtual_time: bool, shared_ring: bool = False) 
         reference=config.reference.build(),
         supervisor=Supervisor(config.safety, hal.info, period_s),
         period_s=period_s,
-        timebase=timebase,
+        timebase=Timebase(),
         telemetry=shared.ring if shared else TelemetryRing(config.loop.telemetry_capacity),
         stats=LoopStats(),
         inbox=Inbox(),
@@ -121,7 +120,7 @@ def _run_virtual(config: Config, options: RunOptions, stop: threading.Event, out
                  _max_cycles(config, options), in_slack=recorder.drain_when_half_full if recorder else None)
         _drain_events(loop)
         system.hal.safe()
-        confirmation = confirm_safe(system.hal, loop.hal_lost)
+        confirmation = confirm_safe(system.hal, loop.hal_lost, loop.cycle_index * loop.period_s)
     finally:
         system.hal.close()
     return _finish(system, recorder, confirmation, out)
@@ -170,7 +169,7 @@ def _run_real_time(config: Config, options: RunOptions, stop: threading.Event, o
         notifier.stopping()
         if not loop.hal_lost:
             system.hal.safe()
-        confirmation = confirm_safe(system.hal, loop.hal_lost)
+        confirmation = confirm_safe(system.hal, loop.hal_lost, loop.cycle_index * loop.period_s)
         if started:  # before the slower teardown, so that a kill during it cannot say otherwise
             _record_end(store, loop.supervisor.fault_reason, error)  # type: ignore[arg-type]
         if link is not None:
@@ -280,9 +279,9 @@ def _save_gains(io: IoWorker, store: StateStore, gains: PidGains, cycle: int) ->
     io.submit(lambda: store.save_gains(gains, cycle))
 
 
-def confirm_safe(hal: Hal, lost: bool) -> str:
-    """What the final line may claim: safe only as far as the device confirms it, else which
-    backstop holds the output."""
+def confirm_safe(hal: Hal, lost: bool, cycle_t_s: float) -> str:
+    """What the final line may claim: safe only as far as the device confirms it (in a read at
+    the cycle time `cycle_t_s`), else which backstop holds the output."""
     info = hal.info
     backstop = (
         f"; the device's own watchdog makes it safe {info.watchdog_s * 1e3:g} ms after the last frame"
@@ -291,7 +290,7 @@ def confirm_safe(hal: Hal, lost: bool) -> str:
     if lost:
         return f"output NOT confirmed safe: the device is disconnected{backstop}"
     try:
-        sample = hal.read()
+        sample = hal.read(cycle_t_s)
     except HalError as exc:
         return f"output NOT confirmed safe: {type(exc).__name__}: {exc}{backstop}"
     if sample.status & STATUS_DEVICE_SAFE:

@@ -1,11 +1,12 @@
-"""The hardware contract every DAQ driver and the simulated rig implement.
+"""The hardware contract every DAQ backend implements, and the registry that picks one by name.
 
 Modelled on python-can's BusABC and interface registry: one abstract class, one module per
-backend, and a table that picks a backend by name from the configuration, imported only when
-chosen (so a rig without python-can installed can still run the serial driver, and so on).
-
-The lifecycle follows ros2_control: `open()` once, then each cycle `read()` → (the loop
-computes) → `write(volts)`, and `safe()` whenever anything goes wrong; `close()` at the end.
+backend, and a table that picks a backend by the configuration's `[hal] backend`, imported only
+when chosen (so a rig without python-can installed can still run the serial driver, and so on).
+The lifecycle and the cycle follow ros2_control's hardware interface: `open()` once, then each
+cycle `read(cycle_t_s)` → (the loop computes) → `write(volts)`, `safe()` whenever anything goes
+wrong, `close()` at the end. `Hal` states the whole contract; tests/test_hal_contract.py checks it on
+every backend.
 """
 
 from __future__ import annotations
@@ -13,8 +14,8 @@ from __future__ import annotations
 import abc
 import importlib
 import math
-from dataclasses import dataclass
-from typing import Any, Mapping
+from dataclasses import dataclass, is_dataclass
+from typing import Any, ClassVar, Mapping, Self
 
 # Status bits a backend may set in Sample.status (the device's own view of its health).
 STATUS_OK = 0
@@ -76,54 +77,116 @@ class HalInfo:
     safe_volts: float = 0.0
     watchdog_s: float | None = None  # the device's own watchdog: its output goes safe this long after the last frame
 
-    @classmethod
-    def symmetric(
-        cls, name: str, encoder_counts_per_rev: int, hub_angle_range_rad: float, accel_range_mps2: float,
-        dac_range_volts: tuple[float, float], dac_bits: int, watchdog_s: float | None = None,
-    ) -> HalInfo:
-        """A device whose angle and acceleration ranges are ± a bound, with a bipolar DAC of
-        `dac_bits` (its resolution is the range over 2**bits; 0 V is a code)."""
-        lo, hi = dac_range_volts
-        return cls(
-            name=name,
-            encoder_counts_per_rev=encoder_counts_per_rev,
-            hub_angle_range_rad=(-hub_angle_range_rad, hub_angle_range_rad),
-            accel_range_mps2=(-accel_range_mps2, accel_range_mps2),
-            dac_range_volts=(lo, hi),
-            dac_resolution_volts=(hi - lo) / 2**dac_bits,
-            safe_volts=0.0,
-            watchdog_s=watchdog_s,
-        )
-
     @property
     def encoder_resolution_rad(self) -> float:
         return math.tau / self.encoder_counts_per_rev
 
 
-class Hal(abc.ABC):
-    """A DAQ: encoder (hub angle), accelerometer (tip) and motor DAC."""
+@dataclass(frozen=True, kw_only=True)
+class DeviceRanges:
+    """What the rig's DAQ measures and produces, whatever backend carries it: its encoder,
+    accelerometer and DAC. Kept apart from the settings of a backend's link (a port, a bus, its
+    deadlines), so that every backend (the simulated rig, the DAQ boards, a Comedi or NI card)
+    states the same hardware the same way: the DAQ drivers in a `ranges` sub-table
+    ([serial.ranges]), the simulated rig in its own table ([sim])."""
 
+    encoder_counts_per_rev: int = 8192
+    dac_range_volts: tuple[float, float] = (-10.0, 10.0)
+    dac_bits: int = 12  # a bipolar DAC of this many bits: its step is the range over 2**bits; 0 V is a code
+    accel_range_mps2: float = 50.0  # the accelerometer's ± range
+    hub_angle_range_rad: float = 2.0 * math.pi  # ± what the mechanics allow; the encoder is unwrapped without limit
+
+    def __post_init__(self) -> None:
+        if self.encoder_counts_per_rev < 1:
+            raise ValueError(f"encoder_counts_per_rev = {self.encoder_counts_per_rev}: expected >= 1")
+        lo, hi = self.dac_range_volts
+        if not lo < hi:
+            raise ValueError(f"dac_range_volts = {self.dac_range_volts}: expected (min, max) with min < max")
+        if not 1 <= self.dac_bits <= 24:
+            raise ValueError(f"dac_bits = {self.dac_bits}: expected 1..24")
+        for name in ("accel_range_mps2", "hub_angle_range_rad"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} = {getattr(self, name)!r}: expected > 0")
+
+    def info(self, name: str, watchdog_s: float | None = None) -> HalInfo:
+        """The HalInfo of backend `name` on this hardware (safe at 0 V)."""
+        lo, hi = self.dac_range_volts
+        return HalInfo(
+            name=name,
+            encoder_counts_per_rev=self.encoder_counts_per_rev,
+            hub_angle_range_rad=(-self.hub_angle_range_rad, self.hub_angle_range_rad),
+            accel_range_mps2=(-self.accel_range_mps2, self.accel_range_mps2),
+            dac_range_volts=(lo, hi),
+            dac_resolution_volts=(hi - lo) / 2**self.dac_bits,
+            safe_volts=0.0,
+            watchdog_s=watchdog_s,
+        )
+
+
+class Hal(abc.ABC):
+    """A DAQ: encoder (hub angle), accelerometer (tip) and motor DAC.
+
+    **Construction.** A backend declares `config_type`, the frozen dataclass its table of the
+    daemon's configuration (named as the backend, e.g. [serial]) is built into, and is made by
+    `from_config(config, period_s=...)`, which calls `cls(config, period_s)`: the constructor
+    checks the table against the loop period, sets `info` and does no I/O, since the daemon
+    builds the backend first, checks the PID's output limits against its `info`, then opens it.
+
+    **Errors.** A failure of the device or its link raises a `HalError` subclass whose message says
+    what failed and where. Its `transient` says what it costs: a transient error of `read` (a sample
+    late or damaged: `HalTimeout`, `HalCorruptFrame`) is one missed sample, counted against the
+    miss budget (ufmd.safety); any other HalError, and any HalError of `write`, latches a fault.
+    `HalDisconnected` also tells the loop to leave the device alone for the rest of the run.
+    Any other exception is a bug, which the loop faults on as well.
+
+    **Real time.** `read`, `write` and `safe` run in the control thread, every cycle: each is
+    bounded in time (`read` by its exchange deadline, `write` and `safe` never wait for the
+    device) and allocates nothing beyond its result. `from_config`, `open` and `close` are not:
+    they may block (a port to open, a handshake to wait for) and run before and after the loop.
+    """
+
+    #: The frozen dataclass of this backend's configuration table.
+    config_type: ClassVar[type]
     info: HalInfo
+
+    @classmethod
+    def from_config(cls, config: Any, *, period_s: float) -> Self:
+        """The backend for its table (a `config_type`) and the loop period, not yet opened."""
+        if not isinstance(config, cls.config_type):
+            raise TypeError(
+                f"{cls.__name__}.from_config: expected a {cls.config_type.__name__}, got {type(config).__name__}"
+            )
+        return cls(config, period_s)
 
     @abc.abstractmethod
     def open(self) -> None:
-        """Acquire the device; after this, read/write work and the output is at its safe value."""
+        """Acquire the device; after this, read/write work and the output is at its safe value.
+        Raises a HalError that says why not (no answer, the port taken, another device). Blocks."""
 
     @abc.abstractmethod
-    def read(self) -> Sample:
-        """The newest sample; raises a HalError subclass if none can be had in time."""
+    def read(self, cycle_t_s: float) -> Sample:
+        """The newest sample. Raises a HalError if no good one can be had before the exchange's
+        deadline. Real-time safe.
+
+        `cycle_t_s` is the cycle's nominal time, in seconds on the loop's grid since it started
+        (ros2_control's read(time, period); the period is the one given at construction, and a
+        skipped cycle shows as a longer step): a backend that models the rig runs it up to
+        `cycle_t_s`; one that samples a device on the device's own clock may ignore it. `write`
+        is given no time: it applies at once, whatever the backend."""
 
     @abc.abstractmethod
     def write(self, volts: float) -> None:
-        """Apply `volts` to the motor (within info.dac_range_volts, or HalOutOfRange)."""
+        """Apply `volts` to the motor: HalOutOfRange outside info.dac_range_volts (NaN too),
+        HalWriteError if the output cannot be applied. Real-time safe: does not wait for the device."""
 
     @abc.abstractmethod
     def safe(self) -> None:
-        """Drive the output to info.safe_volts as far as possible. Never raises."""
+        """Drive the output to info.safe_volts as far as possible, even unopened or closed. Never
+        raises. Real-time safe."""
 
     @abc.abstractmethod
     def close(self) -> None:
-        """Leave the output safe and release the device. Idempotent."""
+        """Leave the output safe and release the device. Never raises; idempotent."""
 
     def __enter__(self) -> Hal:
         self.open()
@@ -133,7 +196,7 @@ class Hal(abc.ABC):
         self.close()
 
 
-#: Backend name → (module, class). Each class has `from_config(section: Mapping, **context)`.
+#: Backend name → (module, class): the `[hal] backend` names the daemon knows.
 BACKENDS: Mapping[str, tuple[str, str]] = {
     "sim": ("hal_sim.simhal", "SimHal"),
     "serial": ("drivers.serial_daq", "SerialDaq"),
@@ -141,9 +204,14 @@ BACKENDS: Mapping[str, tuple[str, str]] = {
 }
 
 
-def backend_class(name: str) -> Any:
+def backend_class(name: str) -> type[Hal]:
+    """The backend class registered as `name`, its module imported now."""
     try:
         module_name, class_name = BACKENDS[name]
     except KeyError:
         raise ValueError(f"unknown HAL backend {name!r}; known: {', '.join(sorted(BACKENDS))}") from None
-    return getattr(importlib.import_module(module_name), class_name)
+    cls = getattr(importlib.import_module(module_name), class_name)
+    config_type = getattr(cls, "config_type", None)
+    if not (isinstance(cls, type) and issubclass(cls, Hal) and is_dataclass(config_type)):
+        raise TypeError(f"HAL backend {name!r}: {module_name}.{class_name} is not a Hal with a dataclass config_type")
+    return cls

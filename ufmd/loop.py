@@ -99,7 +99,7 @@ class VirtualClock:
 
 class Timebase:
     """The nominal time of the current cycle, in seconds since the loop started (its grid time,
-    not the wake time): what the simulated rig and the reference follow."""
+    not the wake time), for what reports on the loop from outside its cycle (status, replies)."""
 
     __slots__ = ("now_s",)
 
@@ -220,7 +220,7 @@ class ControlLoop:
         supervisor = self.supervisor
         state_before = supervisor.state
         try:
-            sample = self._sense()
+            sample = self._sense(t_s)
             r, u = self._act(sample)
         except Exception as exc:  # a bug, not the rig: it must fault the loop, never end it
             sample, r, u = None, math.nan, self._safe_volts
@@ -238,12 +238,12 @@ class ControlLoop:
         if self.slack is not None:
             self._run_slack()
 
-    def _sense(self) -> Sample | None:
-        """This cycle's sample, checked (None: none came, or the device is gone)."""
+    def _sense(self, t_s: float) -> Sample | None:
+        """The sample of the cycle at `t_s`, checked (None: none came, or the device is gone)."""
         if self.hal_lost:
             return None
         try:
-            sample = self.hal.read()
+            sample = self.hal.read(t_s)
         except HalError as exc:
             self._hal_failed(exc, "read")
             return None

@@ -11,6 +11,13 @@ from dataclasses import dataclass
 #: The protocol version this code speaks (both links); a device that reports another is refused.
 PROTOCOL_VERSION = 1
 
+#: What the wire types can carry: `dac_code` is a u16, the DAC's range travels as i16 mV, and
+#: `watchdog_ms` is a u16.
+DAC_BITS_MAX = 16
+DAC_MV_MIN = -32768
+DAC_MV_MAX = 32767
+WATCHDOG_MS_MAX = 65535
+
 #: The accelerometer reading is a signed 16-bit ADC code; full scale is ±ACCEL_CODE_SPAN codes.
 ACCEL_CODE_SPAN = 32768
 ACCEL_CODE_MIN = -32768
@@ -36,7 +43,21 @@ STATUS_BIT_NAMES = {
 }
 
 
+def dac_problems(dac_bits: int, dac_range_volts: tuple[float, float]) -> list[str]:
+    """Why the protocols cannot carry a DAC of `dac_bits` over `dac_range_volts` (empty if they can)."""
+    out = []
+    if not 1 <= dac_bits <= DAC_BITS_MAX:
+        out.append(f"dac_bits = {dac_bits}: the protocols carry 1..{DAC_BITS_MAX}-bit DAC codes")
+    lo, hi = dac_range_volts
+    if not DAC_MV_MIN <= round(lo * 1000) and round(hi * 1000) <= DAC_MV_MAX:
+        out.append(
+            f"dac_range_volts = {dac_range_volts}: the protocols carry {DAC_MV_MIN / 1000:g} .. {DAC_MV_MAX / 1000:g} V"
+        )
+    return out
+
+
 def status_text(status: int) -> str:
+    """The names of the bits set in `status`, for messages and logs."""
     names = [name for bit, name in STATUS_BIT_NAMES.items() if status & bit]
     return ", ".join(names) if names else "ok"
 
@@ -60,8 +81,8 @@ class DeviceFacts:
             out.append(f"encoder_counts_per_rev = {self.encoder_counts_per_rev}: expected >= 1")
         if not 2 <= self.encoder_bits <= 32:
             out.append(f"encoder_bits = {self.encoder_bits}: expected 2..32")
-        if not 1 <= self.dac_bits <= 16:
-            out.append(f"dac_bits = {self.dac_bits}: expected 1..16")
+        if not 1 <= self.dac_bits <= DAC_BITS_MAX:
+            out.append(f"dac_bits = {self.dac_bits}: expected 1..{DAC_BITS_MAX}")
         if not self.dac_min_mv < self.dac_max_mv:
             out.append(f"DAC range [{self.dac_min_mv}, {self.dac_max_mv}] mV: expected min < max")
         if not 0 <= self.dac_safe_code < 2**self.dac_bits:
