@@ -94,6 +94,7 @@ class EmulatedDaq:
         self.last_output_seq = 0
         self.driving = False
         self._watchdog_deadline_s = math.inf
+        self.tripped = False  # a watchdog trip holds the output safe until SAFE or HELLO
         self._latched = 0  # status bits reported once, in the next sample
         self.reads = 0
         self.commands = 0
@@ -144,17 +145,20 @@ class EmulatedDaq:
         self.configured = hello.protocol_version == PROTOCOL_VERSION
         self.watchdog_ms = max(1, hello.watchdog_ms)
         self.last_output_seq = 0
+        self.tripped = False
         self._latched = 0
         counts = self._counts(self.rig.hub_angle_rad)
         return HelloReply(PROTOCOL_VERSION, self.watchdog_ms, self.facts, counts, self._time_us(self._elapsed_s()))
 
     def _sample(self, seq: int) -> SampleReply:
+        """OUTPUT_SAFE says the output was forced safe (power-up, HELLO, SAFE, the watchdog, a
+        rejected COMMAND), not that it is at the safe code: a COMMAND of that code clears it."""
         self.reads += 1
         if not self.configured:
-            return SampleReply(seq, self.last_output_seq, DEV_NOT_CONFIGURED | DEV_OUTPUT_SAFE, 0, 0, 0)
+            return SampleReply(seq, 0, DEV_NOT_CONFIGURED | DEV_OUTPUT_SAFE, 0, 0, 0)
         sample = self.rig.read(self._rig_time_s())
         self._rig_reads += 1
-        status = self._latched
+        status = self._latched | (DEV_WATCHDOG_TRIPPED if self.tripped else 0)
         self._latched = 0
         if self.rig.output_is_safe:
             status |= DEV_OUTPUT_SAFE
@@ -168,7 +172,10 @@ class EmulatedDaq:
         )
 
     def _command(self, command: Command) -> None:
-        if not self.configured:
+        """Drive the DAC, or ignore the frame (unconfigured, or a watchdog trip not yet cleared:
+        a stale command of a host that stalled must not drive again), or reject it (a code
+        beyond the DAC's: RX_ERROR, output safe). Only an applied frame advances command_seq."""
+        if not self.configured or self.tripped:
             return
         if not 0 <= command.dac_code <= self.scaling.dac_max_code:
             self.reject_frame()
@@ -184,6 +191,7 @@ class EmulatedDaq:
         if not self.configured:
             return
         self._go_safe()
+        self.tripped = False
         self.safes += 1
         self.last_output_seq = seq % SEQ_MODULUS
 
@@ -201,7 +209,7 @@ class EmulatedDaq:
             return remaining_s
         self._go_safe()
         self.watchdog_trips += 1
-        self._latched |= DEV_WATCHDOG_TRIPPED
+        self.tripped = True
         return math.inf
 
     # -- sensors -----------------------------------------------------------------------------
