@@ -9,6 +9,8 @@ from __future__ import annotations
 
 
 class Unwrapper:
+    """The full value of one counter of `bits` bits, from its successive readings."""
+
     __slots__ = ("_mask", "_half", "_modulus", "_last", "value")
 
     def __init__(self, bits: int) -> None:

@@ -27,6 +27,8 @@ _BUS_EVENT_CLASSES = {"error": _CAN_ERR_PROT | _CAN_ERR_BUSERROR, "bus-off": CAN
 
 
 class CanDevice(DeviceLink):
+    """An emulated node `node_id` on `interface`:`channel`; `start()` puts it on the bus."""
+
     def __init__(
         self,
         config: DeviceConfig | None = None,

@@ -61,6 +61,7 @@ class DeviceConfig:
             raise ValueError("rig: " + "; ".join(problems))
 
     def facts(self) -> DeviceFacts:
+        """What the board says of itself in its handshake: its rig's hardware, safe at 0 V."""
         rig = self.rig
         lo, hi = rig.dac_range_volts
         partial = DeviceFacts(
@@ -113,10 +114,12 @@ class EmulatedDaq:
 
     @property
     def output_is_safe(self) -> bool:
+        """The output is forced safe (what the OUTPUT_SAFE bit reports)."""
         return self.rig.output_is_safe
 
     @property
     def applied_volts(self) -> float:
+        """What the motor sees now."""
         return self.rig.applied_volts
 
     # -- messages ----------------------------------------------------------------------------

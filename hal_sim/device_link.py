@@ -30,6 +30,9 @@ JOIN_TIMEOUT_S = 5.0
 
 
 class DeviceLink(abc.ABC):
+    """An emulated device (`daq`, its firmware) on a link, with the link's faults (`faults`), run
+    by a thread of its own between `start()` and `close()`."""
+
     def __init__(self, config: DeviceConfig, thread_name: str) -> None:
         self.daq = EmulatedDaq(config)
         self.faults = LinkFaults()
@@ -63,6 +66,7 @@ class DeviceLink(abc.ABC):
 
     @property
     def running(self) -> bool:
+        """The device's thread is alive (it ends at close(), or on a failure kept in `error`)."""
         return self._thread.is_alive()
 
     @property

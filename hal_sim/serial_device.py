@@ -23,6 +23,9 @@ READ_CHUNK_BYTES = 4096
 
 
 class SerialDevice(DeviceLink):
+    """An emulated board on a new pty (`port`), behind the symlink `link_path` if given; `start()`
+    makes it answer."""
+
     def __init__(self, config: DeviceConfig | None = None, link_path: str | None = None) -> None:
         super().__init__(config or DeviceConfig(), "ufmd-serial-device")
         self._master, self._slave = os.openpty()

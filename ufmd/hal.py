@@ -5,8 +5,12 @@ backend, and a table that picks a backend by the configuration's `[hal] backend`
 when chosen (so a rig without python-can installed can still run the serial driver, and so on).
 The lifecycle and the cycle follow ros2_control's hardware interface: `open()` once, then each
 cycle `read(cycle_t_s)` → (the loop computes) → `write(volts)`, `safe()` whenever anything goes
-wrong, `close()` at the end. `Hal` states the whole contract; tests/test_hal_contract.py checks it on
-every backend.
+wrong, `close()` at the end. `Hal` states the whole contract; tests/test_hal_contract.py checks it
+on every backend.
+
+A new backend (a Comedi or NI card, say) is a module with a `Hal` subclass whose `config_type`
+holds its link's settings and a `DeviceRanges` for the rig's hardware, a line in `BACKENDS`, and
+a factory in tests/hal_factories.py, which puts it under the contract suite.
 """
 
 from __future__ import annotations
@@ -60,6 +64,8 @@ class HalWriteError(HalError):
 
 @dataclass(frozen=True, slots=True)
 class Sample:
+    """One cycle's measurements, in SI units, and the device's own view of its health."""
+
     t_s: float  # the backend's acquisition time (its own monotonic clock)
     hub_angle_rad: float
     tip_accel_mps2: float
@@ -68,6 +74,9 @@ class Sample:
 
 @dataclass(frozen=True)
 class HalInfo:
+    """What a backend measures and produces, known before it is opened (the supervisor's limits
+    and the PID's output limits are checked against it)."""
+
     name: str
     encoder_counts_per_rev: int
     hub_angle_range_rad: tuple[float, float]
@@ -79,6 +88,7 @@ class HalInfo:
 
     @property
     def encoder_resolution_rad(self) -> float:
+        """One encoder count, in rad."""
         return math.tau / self.encoder_counts_per_rev
 
 

@@ -78,26 +78,32 @@ class CanIds:
 
     @property
     def safe(self) -> int:
+        """SAFE, host → node."""
         return SAFE_BASE + self.node_id
 
     @property
     def command(self) -> int:
+        """COMMAND, host → node."""
         return COMMAND_BASE + self.node_id
 
     @property
     def feedback_a(self) -> int:
+        """FEEDBACK_A, node → host: seq, command_seq, status, counts."""
         return FEEDBACK_A_BASE + self.node_id
 
     @property
     def feedback_b(self) -> int:
+        """FEEDBACK_B, node → host: seq, accel_code, t_us."""
         return FEEDBACK_B_BASE + self.node_id
 
     @property
     def info(self) -> int:
+        """INFO, node → host: the handshake reply's pages."""
         return INFO_BASE + self.node_id
 
     @property
     def hello(self) -> int:
+        """HELLO, host → node."""
         return HELLO_BASE + self.node_id
 
 
@@ -106,6 +112,8 @@ class CanIds:
 
 @dataclass(frozen=True, slots=True)
 class FeedbackA:
+    """The first half of a SampleReply."""
+
     seq: int
     command_seq: int
     status: int
@@ -114,6 +122,8 @@ class FeedbackA:
 
 @dataclass(frozen=True, slots=True)
 class FeedbackB:
+    """The second half of a SampleReply."""
+
     seq: int
     accel_code: int
     t_us: int
@@ -121,6 +131,8 @@ class FeedbackB:
 
 @dataclass(frozen=True, slots=True)
 class InfoPage:
+    """One page of a HelloReply: its number and its fields."""
+
     page: int
     values: tuple[int, ...]
 
@@ -216,6 +228,7 @@ class SampleAssembler:
         self._b: FeedbackB | None = None
 
     def add(self, part: FeedbackA | FeedbackB) -> SampleReply | None:
+        """The SampleReply once both halves of one SYNC have come, else None."""
         if isinstance(part, FeedbackA):
             self._a = part
         else:
@@ -234,6 +247,7 @@ class HelloReplyAssembler:
         self._pages: list[tuple[int, ...] | None] = [None] * INFO_PAGE_COUNT
 
     def add(self, part: InfoPage) -> HelloReply | None:
+        """The HelloReply once all its pages have come, else None."""
         self._pages[part.page] = part.values
         if any(p is None for p in self._pages):
             return None

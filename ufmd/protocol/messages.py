@@ -45,6 +45,8 @@ class ReadRequest:
 
 @dataclass(frozen=True, slots=True)
 class SampleReply:
+    """Device → host: the sensors when the ReadRequest arrived, and the device's status."""
+
     seq: int  # the ReadRequest's
     command_seq: int  # the last Command or Safe applied
     status: int  # ufmd.protocol.facts DEV_* bits

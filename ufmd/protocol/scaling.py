@@ -14,6 +14,8 @@ from ufmd.protocol.facts import ACCEL_CODE_MAX, ACCEL_CODE_MIN, ACCEL_CODE_SPAN,
 
 
 class Scaling:
+    """The conversions of one device, from its facts."""
+
     __slots__ = (
         "counts_per_rad", "mps2_per_code", "dac_min_volts", "dac_max_volts", "dac_step_volts",
         "dac_max_code", "accel_range_mps2",
@@ -29,12 +31,15 @@ class Scaling:
         self.dac_max_code = 2**facts.dac_bits - 1
 
     def angle_rad(self, counts: int) -> float:
+        """The hub angle of an (unwrapped) count."""
         return counts / self.counts_per_rad
 
     def counts(self, angle_rad: float) -> int:
+        """The encoder's count at `angle_rad` (the device's side)."""
         return round(angle_rad * self.counts_per_rad)
 
     def accel_mps2(self, code: int) -> float:
+        """The acceleration of an ADC code."""
         return code * self.mps2_per_code
 
     def accel_code(self, mps2: float) -> int:
@@ -46,4 +51,5 @@ class Scaling:
         return min(round((volts - self.dac_min_volts) / self.dac_step_volts), self.dac_max_code)
 
     def dac_volts(self, code: int) -> float:
+        """The volts the DAC puts out for `code`."""
         return self.dac_min_volts + code * self.dac_step_volts

@@ -71,6 +71,7 @@ def frame(sealed: bytes) -> bytes:
 
 
 def encode(message: Message) -> bytes:
+    """`message` as it goes on the wire: packed, sealed, framed."""
     return frame(seal(pack(message)))
 
 
@@ -103,6 +104,7 @@ def decode(encoded: bytes) -> Message:
 
 
 def unframe(encoded: bytes) -> bytes:
+    """The sealed payload of a received frame (COBS-decoded)."""
     try:
         return cobs.decode(encoded)
     except cobs.CobsError as exc:
@@ -122,6 +124,7 @@ def unseal(sealed: bytes) -> bytes:
 
 
 def unpack(payload: bytes) -> Message:
+    """The message in a payload whose CRC has been checked; FrameError for an unknown type or length."""
     kind = payload[0]
     layout = _LAYOUTS.get(kind)
     if layout is None:
@@ -149,6 +152,7 @@ class FrameSplitter:
         self._skipping = False  # inside an overlong frame: drop up to the next delimiter
 
     def feed(self, data: bytes) -> None:
+        """Append bytes as they arrive."""
         self._buffer += data
 
     def next_frame(self) -> bytes | None:
@@ -177,5 +181,6 @@ class FrameSplitter:
             return encoded
 
     def clear(self) -> None:
+        """Forget what has arrived (before a handshake)."""
         self._buffer.clear()
         self._skipping = False
