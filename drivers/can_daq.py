@@ -14,6 +14,9 @@ from typing import ClassVar
 
 import can
 
+from drivers.daq import DaqConfig, DaqHal
+from drivers.errors import BusError, BusOff
+from ufmd.hal import HalCorruptFrame, HalDisconnected
 from ufmd.protocol.can_frames import (
     CAN_ERR_ACK,
     CAN_ERR_BUSOFF,
@@ -28,10 +31,7 @@ from ufmd.protocol.can_frames import (
     encode,
     error_text,
 )
-from drivers.daq import DaqConfig, DaqHal
-from drivers.errors import BusError, BusOff
 from ufmd.protocol.messages import Message
-from ufmd.hal import HalCorruptFrame, HalDisconnected
 
 #: How long a send may wait for room in the controller's transmit queue.
 SEND_TIMEOUT_S = 0.001

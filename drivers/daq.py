@@ -18,6 +18,21 @@ import time
 from dataclasses import dataclass, field
 
 from drivers.errors import DeviceMismatch, SequenceGap, WatchdogTripped
+from drivers.unwrap import Unwrapper
+from ufmd.hal import (
+    STATUS_ACCEL_SATURATED,
+    STATUS_DEVICE_SAFE,
+    STATUS_ENCODER_FAULT,
+    DeviceRanges,
+    Hal,
+    HalCorruptFrame,
+    HalDisconnected,
+    HalError,
+    HalOutOfRange,
+    HalTimeout,
+    HalWriteError,
+    Sample,
+)
 from ufmd.protocol.facts import (
     DEV_ACCEL_SATURATED,
     DEV_DAC_FAULT,
@@ -33,22 +48,7 @@ from ufmd.protocol.facts import (
 )
 from ufmd.protocol.messages import SEQ_MODULUS, Command, Hello, HelloReply, Message, ReadRequest, SampleReply, Safe
 from ufmd.protocol.scaling import Scaling
-from drivers.unwrap import Unwrapper
 from ufmd.typed import ConfigError
-from ufmd.hal import (
-    STATUS_ACCEL_SATURATED,
-    STATUS_DEVICE_SAFE,
-    STATUS_ENCODER_FAULT,
-    DeviceRanges,
-    Hal,
-    HalCorruptFrame,
-    HalDisconnected,
-    HalError,
-    HalOutOfRange,
-    HalTimeout,
-    HalWriteError,
-    Sample,
-)
 
 #: Device status bits that end the exchange with a HalError.
 _ERROR_BITS = DEV_NOT_CONFIGURED | DEV_WATCHDOG_TRIPPED | DEV_DAC_FAULT | DEV_RX_ERROR

@@ -18,9 +18,9 @@ from typing import ClassVar
 import serial
 
 from drivers.daq import DaqConfig, DaqHal
+from ufmd.hal import HalCorruptFrame, HalDisconnected, HalTimeout
 from ufmd.protocol.messages import Message
 from ufmd.protocol.serial_frames import FrameError, FrameSplitter, decode, encode
-from ufmd.hal import HalCorruptFrame, HalDisconnected, HalTimeout
 
 READ_CHUNK_BYTES = 4096
 

@@ -15,10 +15,10 @@ from typing import Iterable
 
 import can
 
-from ufmd.protocol.can_frames import CAN_ERR_ACK, CAN_ERR_BUSOFF, CanIds, CanProtocolError, Frame, decode, encode
-from ufmd.protocol.messages import Command, Hello, Message, ReadRequest, Safe
 from hal_sim.daq_device import DeviceConfig
 from hal_sim.device_link import DeviceLink
+from ufmd.protocol.can_frames import CAN_ERR_ACK, CAN_ERR_BUSOFF, CanIds, CanProtocolError, Frame, decode, encode
+from ufmd.protocol.messages import Command, Hello, Message, ReadRequest, Safe
 
 _HOST_MESSAGES = (Hello, ReadRequest, Command, Safe)
 _CAN_ERR_PROT = 0x008

@@ -16,6 +16,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Literal
 
+from hal_sim.simhal import SimHal, SimRigConfig
+from ufmd.hal import STATUS_ACCEL_SATURATED
 from ufmd.protocol.facts import (
     ACCEL_CODE_MAX,
     ACCEL_CODE_MIN,
@@ -30,8 +32,6 @@ from ufmd.protocol.facts import (
 )
 from ufmd.protocol.messages import SEQ_MODULUS, Command, Hello, HelloReply, Message, ReadRequest, SampleReply, Safe
 from ufmd.protocol.scaling import Scaling
-from hal_sim.simhal import SimHal, SimRigConfig
-from ufmd.hal import STATUS_ACCEL_SATURATED
 
 DeviceClock = Literal["wall", "lockstep"]
 _US_MASK = 0xFFFFFFFF

@@ -17,9 +17,9 @@ import threading
 import time
 from typing import Any, Iterable
 
-from ufmd.protocol.messages import Command, Message, Safe
 from hal_sim.daq_device import DeviceConfig, EmulatedDaq
 from hal_sim.link_faults import LinkFaults
+from ufmd.protocol.messages import Command, Message, Safe
 
 #: The longest the thread waits for a frame before it looks at the watchdog and its faults again.
 MAX_WAIT_S = 0.02

@@ -14,10 +14,10 @@ import select
 import tty
 from typing import Iterable
 
-from ufmd.protocol.messages import Message
-from ufmd.protocol.serial_frames import FrameError, FrameSplitter, decode, frame, pack, seal
 from hal_sim.daq_device import DeviceConfig
 from hal_sim.device_link import DeviceLink
+from ufmd.protocol.messages import Message
+from ufmd.protocol.serial_frames import FrameError, FrameSplitter, decode, frame, pack, seal
 
 READ_CHUNK_BYTES = 4096
 

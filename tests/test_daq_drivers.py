@@ -12,12 +12,12 @@ import pytest
 from conditions import wait_until
 from drivers.daq import DaqConfig, facts_problems
 from drivers.errors import BusError, BusOff, DeviceMismatch, SequenceGap, WatchdogTripped
-from ufmd.protocol.messages import HelloReply
 from drivers.serial_daq import SerialDaq
 from hal_factories import EXCHANGE_TIMEOUT_S, LINKS, PERIOD_S, can_config, driven, opened, serial_config
 from hal_sim.daq_device import DeviceConfig
 from hal_sim.simhal import SimRigConfig
 from ufmd.hal import STATUS_DEVICE_SAFE, DeviceRanges, HalCorruptFrame, HalDisconnected, HalTimeout
+from ufmd.protocol.messages import HelloReply
 
 LOCKSTEP = DeviceConfig(clock="lockstep")
 #: The drivers sample on the device's clock: the cycle time a read is given is not used.
