@@ -24,13 +24,13 @@ ACCEL_CODE_MIN = -32768
 ACCEL_CODE_MAX = 32767
 
 # Device status bits (one byte in every sample).
-DEV_OUTPUT_SAFE = 1 << 0  # the motor output is held at the safe code
+DEV_OUTPUT_SAFE = 1 << 0  # forced safe (power-up, HELLO, SAFE, watchdog, rejected COMMAND), not "at the safe code"
 DEV_ACCEL_SATURATED = 1 << 1  # the accelerometer reading is at an end of its range
 DEV_ENCODER_FAULT = 1 << 2  # the encoder interface saw an invalid transition or lost its signal
-DEV_WATCHDOG_TRIPPED = 1 << 3  # the watchdog made the output safe since the previous sample
-DEV_RX_ERROR = 1 << 4  # the device dropped a damaged or unknown frame since the previous sample
+DEV_WATCHDOG_TRIPPED = 1 << 3  # the watchdog made the output safe; set until SAFE or HELLO clears the trip
+DEV_RX_ERROR = 1 << 4  # a frame dropped (damaged, unknown, over-long) or a COMMAND rejected since the last sample
 DEV_DAC_FAULT = 1 << 5  # the DAC did not accept the last command
-DEV_NOT_CONFIGURED = 1 << 6  # no valid handshake since power-up: commands are ignored
+DEV_NOT_CONFIGURED = 1 << 6  # no valid handshake since power-up: COMMAND and SAFE are ignored
 
 STATUS_BIT_NAMES = {
     DEV_OUTPUT_SAFE: "output safe",
