@@ -8,6 +8,7 @@ import math
 import pytest
 
 from hal_factories import FACTORIES, PERIOD_S
+from hal_sim.simhal import SimHal, SimRigConfig
 from ufmd.hal import BACKENDS, Hal, HalError, HalOutOfRange, HalTimeout, Sample, backend_class
 
 
@@ -110,3 +111,12 @@ def test_the_registry_refuses_a_class_that_is_no_backend(monkeypatch):
         backend_class("info")
     with pytest.raises(ValueError, match=r"unknown HAL backend 'comedi'; known: can, info, serial, sim"):
         backend_class("comedi")
+
+
+def test_the_simulated_rig_runs_up_to_the_cycle_time_it_is_given():
+    hal = SimHal(SimRigConfig(), period_s=PERIOD_S)
+    hal.open()
+    assert hal.read(7.0).t_s == 0.0  # the first read after open() is the plant's time 0
+    assert hal.read(7.0 + PERIOD_S).t_s == pytest.approx(PERIOD_S)
+    assert hal.read(7.0 + 5 * PERIOD_S).t_s == pytest.approx(5 * PERIOD_S)  # cycles skipped: the plant ran on
+    assert hal.read(7.0 + 5 * PERIOD_S).t_s == pytest.approx(5 * PERIOD_S)  # the same cycle again: the same sample
