@@ -36,6 +36,7 @@ from ufmd.hal import (
     Sample,
 )
 from ufmd.reference import Disturbance
+from ufmd.rig_model import accel_reading, dac_law, dac_output_volts, encoder_angle_rad
 
 #: Most model samples one read() will catch up on (a stalled process must not hang in here).
 MAX_CATCH_UP_SAMPLES = 100_000
@@ -103,7 +104,7 @@ class SimHal(Hal):
             config.dac_range_volts, config.dac_bits,
         )
         self._time_source = time_source_s
-        self._max_code = 2**config.dac_bits - 1
+        self._dac = dac_law(config.dac_range_volts, config.dac_bits)
         self._counts_per_rad = config.encoder_counts_per_rev / (2.0 * math.pi)
         self._plant = ArxPlant(self.model)
         self._flex = FlexibleMode(config.flex, self.model.ts_s)
@@ -122,7 +123,7 @@ class SimHal(Hal):
         self._started_reads = False
         self._t0_s = 0.0
         self._accel = 0.0
-        self._stuck_count = 0
+        self._encoder_rad = 0.0  # the encoder's last reading (a stuck encoder keeps it)
         self.faults.clear()
         # (time, fault, on) in time order: what the fault schedule does next
         self._fault_events = sorted(
@@ -157,19 +158,18 @@ class SimHal(Hal):
         theta = self._plant.y + self._disturbance(self.config.disturbance.output_rad)
         if self.config.angle_noise_rad:
             theta += self.config.angle_noise_rad * float(self._rng.standard_normal())
-        if faults.encoder_stuck:
-            counts = self._stuck_count
-        else:
-            counts = round(theta * self._counts_per_rad)
-            self._stuck_count = counts
-        angle = counts / self._counts_per_rad + faults.encoder_offset_rad
+        if not faults.encoder_stuck:
+            self._encoder_rad = encoder_angle_rad(theta, self._counts_per_rad)
+        angle = self._encoder_rad + faults.encoder_offset_rad
         status = STATUS_DEVICE_SAFE if self.output_is_safe else STATUS_OK
-        accel = self._accel + self.config.accel_noise_mps2 * float(self._rng.standard_normal())
-        limit = self.config.accel_range_mps2
+        accel, saturated = accel_reading(
+            self._accel + self.config.accel_noise_mps2 * float(self._rng.standard_normal()), self.config.accel_range_mps2
+        )
         if faults.accel == "nan":
-            accel = math.nan
-        elif faults.accel == "saturated" or abs(accel) >= limit:
-            accel = math.copysign(limit, accel if faults.accel is None else 1.0)
+            accel, saturated = math.nan, False
+        elif faults.accel == "saturated":
+            accel, saturated = self.config.accel_range_mps2, True
+        if saturated:
             status |= STATUS_ACCEL_SATURATED
         return Sample(t_s, angle, accel, status)
 
@@ -181,9 +181,7 @@ class SimHal(Hal):
         lo, hi = self.info.dac_range_volts
         if not (lo <= volts <= hi):
             raise HalOutOfRange(f"sim: {volts!r} V outside the DAC range [{lo}, {hi}] V")
-        step = self.info.dac_resolution_volts
-        code = min(round((volts - lo) / step), self._max_code)  # a bipolar DAC's top code is hi - step
-        self.applied_volts = lo + code * step
+        self.applied_volts = dac_output_volts(self._dac, volts)
         if self.output_is_safe:
             self._run_start_k = self._k
         self.output_is_safe = False

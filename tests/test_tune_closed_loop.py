@@ -1,4 +1,5 @@
-"""The tuner's batched closed loop is the daemon's loop on the simulated rig, to the last bit."""
+"""The tuner's batched closed loop is the daemon's loop on the simulated rig, to the last bit, faults
+included."""
 
 from __future__ import annotations
 
@@ -31,8 +32,8 @@ def test_the_population_gives_the_daemons_trajectory(anti_windup, derivative_on)
     run = simulate(Rig.like_sim(PAPER_FPA2, sim), Scenario(pid=pid), np.array([[g.kp, g.ki, g.kd] for g in gain_sets]))
     for row, gains in enumerate(gain_sets):
         y, u = daemon_trajectory(gains, pid, 2100)
-        np.testing.assert_allclose(run.y_rad[row], y, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(run.u_volts[row], u, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(run.y_rad[row], y)  # to the bit
+        np.testing.assert_array_equal(run.u_volts[row], u)
     assert np.any(np.abs(run.u_volts) == 2.0)  # the saturation was exercised
 
 
@@ -58,16 +59,45 @@ def test_a_diverging_candidate_is_marked_and_does_not_touch_the_others():
     np.testing.assert_array_equal(run.y_rad[[0, 2]], alone.y_rad)
 
 
-def test_gains_that_saturate_the_tip_accelerometer_fault_where_the_daemon_faults():
-    aggressive = PidGains(17.1, 20.0, 0.8)
-    system = sim_system(gains=aggressive, backend_tables={"sim": {"accel_noise_mps2": 0.0}})
+@pytest.mark.parametrize(
+    "gains, sim, safety, reason",
+    [
+        (PidGains(17.1, 20.0, 0.8), {}, SafetyConfig(), "accelerometer saturated"),
+        (PAPER_FPA_GAINS, {}, SafetyConfig(hub_angle_min_rad=-0.31, hub_angle_max_rad=0.31, reference_margin_rad=0.0),
+         "outside [-0.31, 0.31] rad"),  # the overshoot of the first step
+        (PAPER_FPA_GAINS, {}, SafetyConfig(max_hub_speed_rad_s=0.5), "hub angle jumped"),
+        (PAPER_FPA_GAINS, {"encoder_counts_per_rev": 64}, SafetyConfig(stuck_cycles=3, stuck_min_volts=0.5),
+         "encoder stuck"),  # a coarse encoder lags the first step
+    ],
+    ids=["accelerometer", "angle-limits", "jump", "stuck-encoder"],
+)
+def test_gains_that_trip_a_check_fault_the_candidate_where_the_daemon_faults(gains, sim, safety, reason):
+    system = sim_system(gains=gains, safety=safety, backend_tables={"sim": {"accel_noise_mps2": 0.0, **sim}})
     run_cycles(system.loop, 2100)
     record = system.loop.telemetry.since(0)
     assert system.loop.supervisor.state is State.FAULT
-    assert "accelerometer saturated" in system.loop.supervisor.fault_reason
+    assert reason in system.loop.supervisor.fault_reason
     fault_cycle = int(np.argmax(record["state"] == State.FAULT))
-    run = simulate(Rig.like_sim(PAPER_FPA2, SimRigConfig(accel_noise_mps2=0.0)), Scenario(),
-                   np.array([[aggressive.kp, aggressive.ki, aggressive.kd]]))
+    rig = Rig.like_sim(PAPER_FPA2, SimRigConfig(accel_noise_mps2=0.0, **sim), safety)
+    run = simulate(rig, Scenario(), np.array([[gains.kp, gains.ki, gains.kd]]))
     assert run.faulted[0] and not run.diverged[0]
     assert int(np.argmax(np.isnan(run.y_rad[0]))) == fault_cycle
-    np.testing.assert_allclose(run.y_rad[0, :fault_cycle], record["y_rad"][:fault_cycle], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(run.y_rad[0, :fault_cycle], record["y_rad"][:fault_cycle])
+    np.testing.assert_array_equal(run.u_volts[0, :fault_cycle], record["u_volts"][:fault_cycle])
+
+
+def test_the_tuner_compiles_the_very_step_functions_of_the_daemon_and_the_simulated_rig():
+    import hal_sim.flex
+    import ufmd.checks
+    import ufmd.pid
+    import ufmd.rig_model
+    from ufmd.tune import closed_loop
+
+    laws = {
+        "_pid_step": ufmd.pid.pid_step, "_flex_step": hal_sim.flex.flex_step,
+        "_check_sample": ufmd.checks.check_sample, "_encoder_angle_rad": ufmd.rig_model.encoder_angle_rad,
+        "_accel_reading": ufmd.rig_model.accel_reading, "_dac_output_volts": ufmd.rig_model.dac_output_volts,
+        "_arx_step": ufmd.rig_model.arx_step,
+    }
+    for name, law in laws.items():
+        assert getattr(closed_loop, name).py_func is law, name

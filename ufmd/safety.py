@@ -3,8 +3,9 @@
 States (DESIGN.md): IDLE (output held safe) -> ARMED -> RUNNING; any fault -> FAULT, latched
 until an explicit reset, which returns to IDLE; STOPPED is final. Only RUNNING drives the motor.
 
-`check` runs in the hot path once per cycle: a handful of float comparisons, no allocation on
-the good path. It returns the reason of the first failed check, or None.
+`check` runs in the hot path once per cycle: the checks of ufmd.checks (the law the tuner
+compiles too) on the sample and the history kept here, a handful of float comparisons, no
+allocation on the good path. It returns the reason of the first failed check, or None.
 
 Time is the samples' own: a rate check (the jump limit) allows the motion of the time that
 really passed between two samples, so a late wake or a stalled host never reads as a jumping
@@ -18,9 +19,8 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
-from typing import Literal
 
+from ufmd.checks import FAULT_NONE, SafetyConfig, check_sample, describe_fault, sample_limits
 from ufmd.hal import STATUS_ACCEL_SATURATED, STATUS_ENCODER_FAULT, HalInfo, Sample
 
 
@@ -32,52 +32,8 @@ class State(enum.IntEnum):
     STOPPED = 4
 
 
-MissPolicy = Literal["hold", "safe"]
-
-
 class TransitionError(RuntimeError):
     """A command that the current state does not allow."""
-
-
-@dataclass(frozen=True)
-class SafetyConfig:
-    hub_angle_min_rad: float = -1.5
-    hub_angle_max_rad: float = 1.5
-    reference_margin_rad: float = 0.2  # a requested reference must stay this far inside the limits
-    max_hub_speed_rad_s: float = 20.0  # faster than this between two samples, by their own times, is a jump
-    stale_cycles: int = 3  # the sample time has not advanced for this many cycles
-    stuck_cycles: int = 100  # encoder unchanged this long while driving hard ...
-    stuck_min_volts: float = 1.0  # ... with at least this output
-    max_consecutive_overruns: int = 5
-    max_late_s: float = 0.2  # a wake this late while running: the arm went without control that long
-    miss_policy: MissPolicy = "hold"  # a cycle without a sample: write the last output again, or go safe
-    max_consecutive_misses: int = 5  # cycles in a row without a usable sample
-    miss_window_s: float = 1.0  # ... and the share of such cycles in each window of this length
-    max_miss_fraction: float = 0.1
-
-    def __post_init__(self) -> None:
-        if not self.hub_angle_min_rad < self.hub_angle_max_rad:
-            raise ValueError("hub_angle_min_rad must be below hub_angle_max_rad")
-        if not 0 <= self.reference_margin_rad < 0.5 * (self.hub_angle_max_rad - self.hub_angle_min_rad):
-            raise ValueError(f"reference_margin_rad = {self.reference_margin_rad!r}: expected >= 0 and below half the angle range")
-        for name in ("max_hub_speed_rad_s", "stuck_min_volts", "max_late_s", "miss_window_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} = {getattr(self, name)!r}: expected > 0")
-        for name in ("stale_cycles", "stuck_cycles", "max_consecutive_overruns", "max_consecutive_misses"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} = {getattr(self, name)!r}: expected >= 1")
-        if not 0 <= self.max_miss_fraction < 1:
-            raise ValueError(f"max_miss_fraction = {self.max_miss_fraction!r}: expected 0 <= fraction < 1")
-        if self.miss_policy not in ("hold", "safe"):
-            raise ValueError(f"miss_policy = {self.miss_policy!r}: expected 'hold' or 'safe'")
-
-
-def jump_limit_rad(config: SafetyConfig, encoder_resolution_rad: float, elapsed_s: float) -> float:
-    """The largest change of the hub angle over `elapsed_s` (between two samples, by their own
-    times) that is not a jump: the fastest the hub can turn, and two encoder counts of slack, so
-    that quantisation never reads as a jump and a late sample is allowed the motion of its delay.
-    """
-    return config.max_hub_speed_rad_s * max(elapsed_s, 0.0) + 2.0 * encoder_resolution_rad
 
 
 def reference_violation(extent_rad: tuple[float, float], name: str, config: SafetyConfig) -> str | None:
@@ -105,9 +61,7 @@ class Supervisor:
         self.fault_count = 0
         self.misses = 0  # cycles without a usable sample, over the whole run
         self.late_wakes = 0  # wakes a period or more late, over the whole run
-        self._lo, self._hi = config.hub_angle_min_rad, config.hub_angle_max_rad
-        self._resolution = info.encoder_resolution_rad
-        self._accel_lo, self._accel_hi = info.accel_range_mps2
+        self._limits = sample_limits(config, info.encoder_resolution_rad, info.accel_range_mps2)
         self._window_cycles = max(1, round(config.miss_window_s / period_s))
         self._window_budget = int(config.max_miss_fraction * self._window_cycles)
         self._forget_history()
@@ -126,45 +80,19 @@ class Supervisor:
     def check(self, sample: Sample, last_output_volts: float) -> str | None:
         """The reason the sample shows a fault, or None."""
         self._count_cycle(missed=False)
-        angle = sample.hub_angle_rad
-        accel = sample.tip_accel_mps2
-        if not math.isfinite(angle):
-            return f"hub angle not finite ({angle!r})"
-        if not math.isfinite(accel):
-            return f"tip acceleration not finite ({accel!r})"
-        if sample.status & STATUS_ENCODER_FAULT:
-            return "the device reports an encoder fault"
-        if sample.status & STATUS_ACCEL_SATURATED or not (self._accel_lo < accel < self._accel_hi):
-            return f"accelerometer saturated ({accel:.3g} m/s^2)"
-        if not (self._lo <= angle <= self._hi):
-            return f"hub angle {angle:.4f} rad outside [{self._lo}, {self._hi}] rad"
-        previous, previous_t = self._last_angle, self._last_t
-        self._last_angle = angle
-        if previous == previous:  # not NaN: there is a previous sample
-            elapsed_s = sample.t_s - previous_t
-            limit = jump_limit_rad(self.config, self._resolution, elapsed_s)
-            if abs(angle - previous) > limit:
-                return (
-                    f"hub angle jumped {angle - previous:+.4f} rad in {elapsed_s * 1e3:.3g} ms "
-                    f"(limit {limit:.4f} rad at {self.config.max_hub_speed_rad_s:g} rad/s)"
-                )
-            if angle == previous and abs(last_output_volts) >= self.config.stuck_min_volts:
-                self._unchanged += 1
-                if self._unchanged >= self.config.stuck_cycles:
-                    return (
-                        f"encoder stuck: hub angle unchanged for {self._unchanged} cycles "
-                        f"at >= {self.config.stuck_min_volts} V"
-                    )
-            else:
-                self._unchanged = 0
-        if sample.t_s <= previous_t:
-            self._stale += 1
-            if self._stale >= self.config.stale_cycles:
-                return f"sample stale: time {sample.t_s} s not advancing for {self._stale} cycles"
-        else:
-            self._stale = 0
-            self._last_t = sample.t_s
-        return None
+        last_angle, last_t = self._last_angle, self._last_t
+        fault, self._last_angle, self._last_t, self._unchanged, self._stale = check_sample(
+            self._limits, last_angle, last_t, self._unchanged, self._stale,
+            sample.t_s, sample.hub_angle_rad, sample.tip_accel_mps2,
+            sample.status & STATUS_ENCODER_FAULT != 0, sample.status & STATUS_ACCEL_SATURATED != 0,
+            last_output_volts,
+        )
+        if fault == FAULT_NONE:
+            return None
+        return describe_fault(
+            fault, self._limits, last_angle, last_t, self._unchanged, self._stale,
+            sample.t_s, sample.hub_angle_rad, sample.tip_accel_mps2,
+        )
 
     def missed(self, why: str) -> str | None:
         """Count a cycle without a usable sample (`why`: the HAL's error); the reason once the

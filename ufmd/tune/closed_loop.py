@@ -1,18 +1,17 @@
 """The rig in closed loop with the PID, for a whole population of gain sets at once.
 
-The same arithmetic as the daemon running on the simulated rig, cycle for cycle: measure
-(encoder quantisation of the hub angle plus the output disturbance) → the supervisor's checks
-that gains can trip (tip accelerometer saturation, through the link's flexible mode; hub angle
-limits; jumps) → the PID law of ufmd.pid.pid_step → the DAC (saturation and quantisation) →
-the ARX plant one sample on, with the input disturbance. A candidate that would fault the
-daemon, or diverges, is marked and its run stops there: gains that trip the rig's supervisor
-are no gains for the rig. (Not modelled: measurement noise, the stuck-encoder and staleness
-checks, which gains cannot trip.)
+The daemon running on the simulated rig, cycle for cycle, from the very step functions the two
+run (numba compiles the function objects; nothing is rewritten here): measure (the hub angle
+plus the output disturbance through the encoder, the tip acceleration through the
+accelerometer's range: ufmd.rig_model) → the supervisor's checks (ufmd.checks.check_sample) →
+the PID law (ufmd.pid.pid_step) → the DAC (ufmd.rig_model) → the ARX plant one sample on, with
+the input disturbance (ufmd.rig_model), and the link's flexible mode (hal_sim.flex.flex_step). A
+candidate that would fault the daemon, or diverges, is marked and its run stops there: gains
+that trip the rig's supervisor are no gains for the rig. (Not modelled: measurement noise, and
+what no gains can cause: the faults the simulated rig injects, lost samples, a late host.)
 
-A population of ten is far too small for numpy to pay for itself step by step, so the time
-loop is compiled with numba, from the very `pid_step` and `flex_step` the daemon and the
-simulated rig run (numba compiles the function objects; nothing is rewritten). Offline tools
-only: the daemon never imports this module.
+A population of ten is far too small for numpy to pay for itself step by step, hence numba.
+Offline tools only: the daemon never imports this module.
 """
 
 from __future__ import annotations
@@ -26,12 +25,28 @@ import numpy as np
 from hal_sim.flex import FlexCoefficients, FlexConfig, flex_coefficients, flex_step
 from hal_sim.simhal import SimRigConfig, model_at_period
 from ufmd.arx import ArxModel
+from ufmd.checks import FAULT_NONE, SafetyConfig, SampleLimits, check_sample, sample_limits
 from ufmd.pid import PidConfig, PidLaw, pid_law, pid_step
 from ufmd.reference import Disturbance, Reference, bang_bang
-from ufmd.safety import SafetyConfig, jump_limit_rad
+from ufmd.rig_model import (
+    ArxCoefficients,
+    DacLaw,
+    accel_reading,
+    arx_coefficients,
+    arx_history_lengths,
+    arx_step,
+    dac_law,
+    dac_output_volts,
+    encoder_angle_rad,
+)
 
 _pid_step = numba.njit(cache=True)(pid_step)
 _flex_step = numba.njit(cache=True)(flex_step)
+_check_sample = numba.njit(cache=True)(check_sample)
+_encoder_angle_rad = numba.njit(cache=True)(encoder_angle_rad)
+_accel_reading = numba.njit(cache=True)(accel_reading)
+_dac_output_volts = numba.njit(cache=True)(dac_output_volts)
+_arx_step = numba.njit(cache=True)(arx_step)
 
 #: A hub angle beyond this (rad) ends a candidate's run: it has diverged.
 DIVERGED_RAD = 1e3
@@ -98,14 +113,10 @@ def simulate(rig: Rig, scenario: Scenario, gains: np.ndarray) -> ClosedLoopRun:
     r = np.array([scenario.reference.value(float(x)) for x in t])
     d_in = np.array([rig.disturbance.input_volts(float(x)) for x in t])
     d_out = np.array([rig.disturbance.output_rad(float(x)) for x in t])
-    lo, hi = rig.dac_range_volts
-    dac_step = (hi - lo) / 2**rig.dac_bits if rig.dac_bits else 0.0
-    counts_per_rad = rig.encoder_counts_per_rev / (2.0 * math.pi) if rig.encoder_counts_per_rev else 0.0
-    resolution = 1.0 / counts_per_rad if counts_per_rad else 0.0
-    limits = np.array([
-        rig.safety.hub_angle_min_rad, rig.safety.hub_angle_max_rad,
-        jump_limit_rad(rig.safety, resolution, scenario.period_s), rig.accel_range_mps2,
-    ])
+    counts = rig.encoder_counts_per_rev
+    limits = sample_limits(rig.safety, math.tau / counts if counts else 0.0,
+                           (-rig.accel_range_mps2, rig.accel_range_mps2))
+    arx = arx_coefficients(model)
     p, n = gains.shape[0], len(t)
     y = np.empty((p, n))
     u = np.empty((p, n))
@@ -113,9 +124,10 @@ def simulate(rig: Rig, scenario: Scenario, gains: np.ndarray) -> ClosedLoopRun:
     diverged = np.zeros(p, dtype=np.bool_)
     faulted = np.zeros(p, dtype=np.bool_)
     _run(
-        np.array([-a for a in model.a]), np.array(model.b), model.nk, gains, r, d_in, d_out,
-        pid_law(scenario.pid, scenario.period_s), flex_coefficients(rig.flex, scenario.period_s), limits,
-        counts_per_rad, lo, hi, dac_step, 2**rig.dac_bits - 1, y, u, applied, diverged, faulted,
+        ArxCoefficients(np.array(arx.neg_a), np.array(arx.b), arx.first_u), arx_history_lengths(model),
+        gains, t, r, d_in, d_out, pid_law(scenario.pid, scenario.period_s),
+        flex_coefficients(rig.flex, scenario.period_s), limits, counts / (2.0 * math.pi),
+        rig.accel_range_mps2, dac_law(rig.dac_range_volts, rig.dac_bits), y, u, applied, diverged, faulted,
     )
     return ClosedLoopRun(t, r, y, u, applied, diverged, faulted)
 
@@ -129,52 +141,34 @@ def _forget_from(k, y, u, applied):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def _run(neg_a, b, nk, gains, r, d_in, d_out, law: PidLaw, flex: FlexCoefficients, limits, counts_per_rad,
-         dac_lo, dac_hi, dac_step, dac_max_code, y_out, u_out, applied_out, diverged, faulted):  # pragma: no cover
-    na, nb = neg_a.shape[0], b.shape[0]
-    first_u = nk - 1
-    angle_lo, angle_hi, max_step, accel_range = limits[0], limits[1], limits[2], limits[3]
+def _run(arx: ArxCoefficients, history_lengths, gains, t, r, d_in, d_out, law: PidLaw, flex: FlexCoefficients,
+         limits: SampleLimits, counts_per_rad, accel_range, dac: DacLaw, y_out, u_out, applied_out, diverged,
+         faulted):  # pragma: no cover - compiled
     for p in range(gains.shape[0]):
         kp, ki, kd = gains[p, 0], gains[p, 1], gains[p, 2]
-        y_hist = np.zeros(na)  # y(k), y(k-1), ...
-        u_hist = np.zeros(nk - 1 + nb)  # u(k), u(k-1), ...
+        y_hist = np.zeros(history_lengths[0])  # y(k), y(k-1), ...
+        u_hist = np.zeros(history_lengths[1])  # u(k), u(k-1), ...
         integral, derivative, previous_x = 0.0, 0.0, np.nan
         w, v, theta1, theta2, accel = 0.0, 0.0, 0.0, 0.0, 0.0
         y = 0.0
-        previous_measured = np.nan
+        last_angle, last_t, unchanged, stale = np.nan, np.nan, 0, 0
+        u = 0.0  # the output before the first cycle: the safe value
         for k in range(r.shape[0]):
-            theta = y + d_out[k]
-            measured = round(theta * counts_per_rad) / counts_per_rad if counts_per_rad > 0.0 else theta
-            # The supervisor's checks, in its order: accelerometer, angle limits, jump.
-            if (not abs(accel) < accel_range or not angle_lo <= measured <= angle_hi
-                    or abs(measured - previous_measured) > max_step):
+            measured = _encoder_angle_rad(y + d_out[k], counts_per_rad)
+            reading, saturated = _accel_reading(accel, accel_range)
+            fault, last_angle, last_t, unchanged, stale = _check_sample(
+                limits, last_angle, last_t, unchanged, stale, t[k], measured, reading, False, saturated, u)
+            if fault != FAULT_NONE:
                 faulted[p] = True
-            previous_measured = measured
-            if faulted[p]:
                 _forget_from(k, y_out[p], u_out[p], applied_out[p])
                 break
             u, integral, derivative, previous_x, _ = _pid_step(
                 law, kp, ki, kd, integral, derivative, previous_x, r[k], measured)
-            if dac_step > 0.0:
-                volts = dac_lo + min(round((u - dac_lo) / dac_step), dac_max_code) * dac_step
-            else:
-                volts = min(max(u, dac_lo), dac_hi)
+            volts = _dac_output_volts(dac, u)
             y_out[p, k] = measured
             u_out[p, k] = u
             applied_out[p, k] = volts
-            for i in range(u_hist.shape[0] - 1, 0, -1):
-                u_hist[i] = u_hist[i - 1]
-            u_hist[0] = volts + d_in[k]
-            y_next = 0.0
-            for i in range(na):
-                y_next += neg_a[i] * y_hist[i]
-            for j in range(nb):
-                y_next += b[j] * u_hist[first_u + j]
-            for i in range(na - 1, 0, -1):
-                y_hist[i] = y_hist[i - 1]
-            if na > 0:
-                y_hist[0] = y_next
-            y = y_next
+            y = _arx_step(arx, y_hist, u_hist, volts + d_in[k])
             w, v, accel = _flex_step(flex, w, v, y, theta1, theta2)
             theta2, theta1 = theta1, y
             if not abs(y) < DIVERGED_RAD:  # diverged (or NaN): the rest of this run means nothing
