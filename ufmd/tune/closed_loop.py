@@ -24,29 +24,20 @@ import numpy as np
 
 from hal_sim.flex import FlexCoefficients, FlexConfig, flex_coefficients, flex_step
 from hal_sim.simhal import SimRigConfig, model_at_period
+from ufmd import rig_model
 from ufmd.arx import ArxModel
 from ufmd.checks import FAULT_NONE, SafetyConfig, SampleLimits, check_sample, sample_limits
 from ufmd.pid import PidConfig, PidLaw, pid_law, pid_step
 from ufmd.reference import Disturbance, Reference, bang_bang
-from ufmd.rig_model import (
-    ArxCoefficients,
-    DacLaw,
-    accel_reading,
-    arx_coefficients,
-    arx_history_lengths,
-    arx_step,
-    dac_law,
-    dac_output_volts,
-    encoder_angle_rad,
-)
+from ufmd.rig_model import ArxCoefficients, DacLaw
 
 _pid_step = numba.njit(cache=True)(pid_step)
 _flex_step = numba.njit(cache=True)(flex_step)
 _check_sample = numba.njit(cache=True)(check_sample)
-_encoder_angle_rad = numba.njit(cache=True)(encoder_angle_rad)
-_accel_reading = numba.njit(cache=True)(accel_reading)
-_dac_output_volts = numba.njit(cache=True)(dac_output_volts)
-_arx_step = numba.njit(cache=True)(arx_step)
+_encoder_angle_rad = numba.njit(cache=True)(rig_model.encoder_angle_rad)
+_accel_reading = numba.njit(cache=True)(rig_model.accel_reading)
+_dac_output_volts = numba.njit(cache=True)(rig_model.dac_output_volts)
+_arx_step = numba.njit(cache=True)(rig_model.arx_step)
 
 #: A hub angle beyond this (rad) ends a candidate's run: it has diverged.
 DIVERGED_RAD = 1e3
@@ -116,7 +107,7 @@ def simulate(rig: Rig, scenario: Scenario, gains: np.ndarray) -> ClosedLoopRun:
     counts = rig.encoder_counts_per_rev
     limits = sample_limits(rig.safety, math.tau / counts if counts else 0.0,
                            (-rig.accel_range_mps2, rig.accel_range_mps2))
-    arx = arx_coefficients(model)
+    arx = rig_model.arx_coefficients(model)
     p, n = gains.shape[0], len(t)
     y = np.empty((p, n))
     u = np.empty((p, n))
@@ -124,10 +115,10 @@ def simulate(rig: Rig, scenario: Scenario, gains: np.ndarray) -> ClosedLoopRun:
     diverged = np.zeros(p, dtype=np.bool_)
     faulted = np.zeros(p, dtype=np.bool_)
     _run(
-        ArxCoefficients(np.array(arx.neg_a), np.array(arx.b), arx.first_u), arx_history_lengths(model),
+        ArxCoefficients(np.array(arx.neg_a), np.array(arx.b), arx.first_u), rig_model.arx_history_lengths(model),
         gains, t, r, d_in, d_out, pid_law(scenario.pid, scenario.period_s),
         flex_coefficients(rig.flex, scenario.period_s), limits, counts / (2.0 * math.pi),
-        rig.accel_range_mps2, dac_law(rig.dac_range_volts, rig.dac_bits), y, u, applied, diverged, faulted,
+        rig.accel_range_mps2, rig_model.dac_law(rig.dac_range_volts, rig.dac_bits), y, u, applied, diverged, faulted,
     )
     return ClosedLoopRun(t, r, y, u, applied, diverged, faulted)
 
