@@ -4,10 +4,15 @@ included."""
 from __future__ import annotations
 
 import dataclasses
+import os
+import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
+from daemon_process import REPO
 from hal_sim.simhal import SimRigConfig
 from rig import run_cycles, sim_system
 from ufmd.arx import PAPER_FPA2, ArxModel
@@ -101,3 +106,34 @@ def test_the_tuner_compiles_the_very_step_functions_of_the_daemon_and_the_simula
     }
     for name, law in laws.items():
         assert getattr(closed_loop, name).py_func is law, name
+
+
+TUNER_FAULTS = """
+import numpy as np, ufmd
+from ufmd.arx import PAPER_FPA2
+from ufmd.tune.closed_loop import Rig, Scenario, simulate
+assert ufmd.__file__.startswith({root!r}), ufmd.__file__
+print(bool(simulate(Rig.like_sim(PAPER_FPA2), Scenario(), np.array([[6.0, 4.4613, 0.5]])).faulted[0]))
+"""
+
+
+def test_a_check_edited_in_its_own_module_reaches_the_tuner_through_numbas_cache(tmp_path):
+    """numba's cache of the closed loop must not keep the check as it was before the edit."""
+    for package in ("ufmd", "hal_sim", "drivers"):
+        shutil.copytree(REPO / package, tmp_path / package, ignore=shutil.ignore_patterns("__pycache__"))
+
+    def tuner_faults() -> bool:
+        result = subprocess.run(
+            [sys.executable, "-c", TUNER_FAULTS.format(root=str(tmp_path))], capture_output=True, text=True,
+            timeout=300, cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(tmp_path)},
+        )
+        assert result.returncode == 0, result.stderr
+        return result.stdout.split()[-1] == "True"
+
+    assert not tuner_faults()  # compiled and cached
+    checks = tmp_path / "ufmd" / "checks.py"
+    source = checks.read_text()
+    edited = source.replace("    if not math.isfinite(angle_rad):\n", "    if t_s > 1.0 or not math.isfinite(angle_rad):\n", 1)
+    assert edited != source
+    checks.write_text(edited)  # a new check: no sample after 1 s is good
+    assert tuner_faults()

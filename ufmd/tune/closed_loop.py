@@ -16,8 +16,11 @@ Offline tools only: the daemon never imports this module.
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
 
 import numba
 import numpy as np
@@ -31,13 +34,14 @@ from ufmd.pid import PidConfig, PidLaw, pid_law, pid_step
 from ufmd.reference import Disturbance, Reference, bang_bang
 from ufmd.rig_model import ArxCoefficients, DacLaw
 
-_pid_step = numba.njit(cache=True)(pid_step)
-_flex_step = numba.njit(cache=True)(flex_step)
-_check_sample = numba.njit(cache=True)(check_sample)
-_encoder_angle_rad = numba.njit(cache=True)(rig_model.encoder_angle_rad)
-_accel_reading = numba.njit(cache=True)(rig_model.accel_reading)
-_dac_output_volts = numba.njit(cache=True)(rig_model.dac_output_volts)
-_arx_step = numba.njit(cache=True)(rig_model.arx_step)
+#: The step functions the closed loop compiles in, from the modules the daemon and SimHal run.
+LAWS: tuple[Callable[..., object], ...] = (
+    pid_step, flex_step, check_sample, rig_model.encoder_angle_rad, rig_model.accel_reading,
+    rig_model.dac_output_volts, rig_model.arx_step,
+)
+_pid_step, _flex_step, _check_sample, _encoder_angle_rad, _accel_reading, _dac_output_volts, _arx_step = (
+    numba.njit(cache=True)(law) for law in LAWS
+)
 
 #: A hub angle beyond this (rad) ends a candidate's run: it has diverged.
 DIVERGED_RAD = 1e3
@@ -131,38 +135,60 @@ def _forget_from(k, y, u, applied):  # pragma: no cover - compiled
     applied[k:] = np.nan
 
 
-@numba.njit(cache=True)
-def _run(arx: ArxCoefficients, history_lengths, gains, t, r, d_in, d_out, law: PidLaw, flex: FlexCoefficients,
-         limits: SampleLimits, counts_per_rad, accel_range, dac: DacLaw, y_out, u_out, applied_out, diverged,
-         faulted):  # pragma: no cover - compiled
-    for p in range(gains.shape[0]):
-        kp, ki, kd = gains[p, 0], gains[p, 1], gains[p, 2]
-        y_hist = np.zeros(history_lengths[0])  # y(k), y(k-1), ...
-        u_hist = np.zeros(history_lengths[1])  # u(k), u(k-1), ...
-        integral, derivative, previous_x = 0.0, 0.0, np.nan
-        w, v, theta1, theta2, accel = 0.0, 0.0, 0.0, 0.0, 0.0
-        y = 0.0
-        last_angle, last_t, unchanged, stale = np.nan, np.nan, 0, 0
-        u = 0.0  # the output before the first cycle: the safe value
-        for k in range(r.shape[0]):
-            measured = _encoder_angle_rad(y + d_out[k], counts_per_rad)
-            reading, saturated = _accel_reading(accel, accel_range)
-            fault, last_angle, last_t, unchanged, stale = _check_sample(
-                limits, last_angle, last_t, unchanged, stale, t[k], measured, reading, False, saturated, u)
-            if fault != FAULT_NONE:
-                faulted[p] = True
-                _forget_from(k, y_out[p], u_out[p], applied_out[p])
-                break
-            u, integral, derivative, previous_x, _ = _pid_step(
-                law, kp, ki, kd, integral, derivative, previous_x, r[k], measured)
-            volts = _dac_output_volts(dac, u)
-            y_out[p, k] = measured
-            u_out[p, k] = u
-            applied_out[p, k] = volts
-            y = _arx_step(arx, y_hist, u_hist, volts + d_in[k])
-            w, v, accel = _flex_step(flex, w, v, y, theta1, theta2)
-            theta2, theta1 = theta1, y
-            if not abs(y) < DIVERGED_RAD:  # diverged (or NaN): the rest of this run means nothing
-                diverged[p] = True
-                _forget_from(k + 1, y_out[p], u_out[p], applied_out[p])
-                break
+def laws_key(laws: tuple[Callable[..., object], ...]) -> str:
+    """A digest of the files the laws are defined in: their code and the constants they read."""
+    files = sorted({law.__code__.co_filename for law in laws})
+    return hashlib.sha256(b"".join(Path(name).read_bytes() for name in files)).hexdigest()
+
+
+def _compile_run(key: str):  # pragma: no cover - compiled
+    """The population loop, compiled once for each version of the laws it calls.
+
+    numba's cache knows a compiled function by its own file and code, not by the functions it calls
+    from other files (a documented limit of its cache): a check edited in ufmd.checks would reach
+    the tuner only once this file changed. It does know a closure by the values it captures, so
+    the loop captures `key`, the digest of the laws' files: another version of a law is another
+    entry in the cache, compiled afresh.
+    """
+
+    @numba.njit(cache=True)
+    def run(arx: ArxCoefficients, history_lengths, gains, t, r, d_in, d_out, law: PidLaw, flex: FlexCoefficients,
+             limits: SampleLimits, counts_per_rad, accel_range, dac: DacLaw, y_out, u_out, applied_out, diverged,
+             faulted):
+        key  # captured: part of the cache's key for this function (see above)
+        for p in range(gains.shape[0]):
+            kp, ki, kd = gains[p, 0], gains[p, 1], gains[p, 2]
+            y_hist = np.zeros(history_lengths[0])  # y(k), y(k-1), ...
+            u_hist = np.zeros(history_lengths[1])  # u(k), u(k-1), ...
+            integral, derivative, previous_x = 0.0, 0.0, np.nan
+            w, v, theta1, theta2, accel = 0.0, 0.0, 0.0, 0.0, 0.0
+            y = 0.0
+            last_angle, last_t, unchanged, stale = np.nan, np.nan, 0, 0
+            u = 0.0  # the output before the first cycle: the safe value
+            for k in range(r.shape[0]):
+                measured = _encoder_angle_rad(y + d_out[k], counts_per_rad)
+                reading, saturated = _accel_reading(accel, accel_range)
+                fault, last_angle, last_t, unchanged, stale = _check_sample(
+                    limits, last_angle, last_t, unchanged, stale, t[k], measured, reading, False, saturated, u)
+                if fault != FAULT_NONE:
+                    faulted[p] = True
+                    _forget_from(k, y_out[p], u_out[p], applied_out[p])
+                    break
+                u, integral, derivative, previous_x, _ = _pid_step(
+                    law, kp, ki, kd, integral, derivative, previous_x, r[k], measured)
+                volts = _dac_output_volts(dac, u)
+                y_out[p, k] = measured
+                u_out[p, k] = u
+                applied_out[p, k] = volts
+                y = _arx_step(arx, y_hist, u_hist, volts + d_in[k])
+                w, v, accel = _flex_step(flex, w, v, y, theta1, theta2)
+                theta2, theta1 = theta1, y
+                if not abs(y) < DIVERGED_RAD:  # diverged (or NaN): the rest of this run means nothing
+                    diverged[p] = True
+                    _forget_from(k + 1, y_out[p], u_out[p], applied_out[p])
+                    break
+
+    return run
+
+
+_run = _compile_run(laws_key(LAWS))
