@@ -53,9 +53,11 @@ def dac_law(range_volts: tuple[float, float], bits: int) -> DacLaw:
 def dac_output_volts(d: DacLaw, volts: float) -> float:
     """What the DAC puts out when commanded `volts`: clipped to its range, then its nearest code
     (a half step to the even code), the top code for the top of the range."""
-    clipped = min(max(volts, d.min_volts), d.max_volts)
-    if d.step_volts > 0.0:
-        return d.min_volts + min(round((clipped - d.min_volts) / d.step_volts), d.max_code) * d.step_volts
+    lo, hi, step, max_code = d
+    clipped = lo if volts < lo else hi if volts > hi else volts
+    if step > 0.0:
+        code = round((clipped - lo) / step)
+        return lo + (code if code < max_code else max_code) * step
     return clipped
 
 
@@ -85,14 +87,15 @@ def arx_step(
 ) -> float:
     """Apply u(k) = `u_volts` for one sample: y(k+1). The histories (newest first: y(k), y(k-1),
     ...; u(k), u(k-1), ..., zeros at rest) are moved on in place."""
+    neg_a, b, first_u = c
     for i in range(len(u_history) - 1, 0, -1):
         u_history[i] = u_history[i - 1]
     u_history[0] = u_volts
     y_next = 0.0
-    for i in range(len(c.neg_a)):
-        y_next += c.neg_a[i] * y_history[i]
-    for j in range(len(c.b)):
-        y_next += c.b[j] * u_history[c.first_u + j]
+    for i in range(len(neg_a)):
+        y_next += neg_a[i] * y_history[i]
+    for j in range(len(b)):
+        y_next += b[j] * u_history[first_u + j]
     for i in range(len(y_history) - 1, 0, -1):
         y_history[i] = y_history[i - 1]
     if len(y_history) > 0:
