@@ -25,13 +25,11 @@ from __future__ import annotations
 
 import collections
 import itertools
-import json
 import logging
 import os
 import select
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Callable
 
 import zenoh
@@ -53,28 +51,6 @@ REPLY_TIMEOUT_S = 5.0  # a request the control loop has not answered by then is 
 PREDICTION_WAIT_S = 1.0  # how long an applied gain set's reply waits for its prediction
 MAX_BATCH = 1000  # samples in one telemetry message at most
 STATE_NAMES = tuple(s.name for s in State)
-
-
-def session_config(
-    mode: str, listen: tuple[str, ...] = (), connect: tuple[str, ...] = (), config_file: str | Path = ""
-) -> zenoh.Config:
-    """A Zenoh configuration with multicast scouting and gossip off and named endpoints.
-
-    With `config_file` (JSON5: TLS, access control), the file's endpoints are used as they are.
-    """
-    if config_file:
-        try:
-            config = zenoh.Config.from_file(str(config_file))
-        except Exception as exc:  # zenoh reports file and parse errors as one exception type
-            raise ValueError(f"{config_file}: not a usable Zenoh configuration: {exc}") from None
-    else:
-        config = zenoh.Config()
-        config.insert_json5("listen/endpoints", json.dumps(list(listen)))
-        config.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    config.insert_json5("mode", json.dumps(mode))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("scouting/gossip/enabled", "false")
-    return config
 
 
 class Counters:

@@ -20,11 +20,12 @@ from pathlib import Path
 import zenoh
 
 from ufmd import config as config_mod
-from ufmd.bus import Bus, session_config
+from ufmd.bus import Bus
 from ufmd.link import Link, LinkClosed
 from ufmd.predict import PredictionWorker, TripPredictor
 from ufmd.store import IoWorker, StateStore
 from ufmd.telemetry import attach
+from ufmd.zenoh_session import session_config
 
 log = logging.getLogger("ufmd.bus")
 

@@ -13,9 +13,9 @@ from typing import Any
 import zenoh
 
 from ufmd import messages
-from ufmd.bus import session_config
 from ufmd.bus_config import DEFAULT_ENDPOINT, Keys
 from ufmd.pid import PidGains
+from ufmd.zenoh_session import session_config
 
 
 class ClientError(RuntimeError):
