@@ -34,7 +34,7 @@ from ufmd.reference import prbs
 
 ORDERS = tuple(range(2, 11))
 SEARCHES = ("csa", "fpa")
-SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+ROBOT_ARM = Path(__file__).resolve().parents[1] / "tests" / "data" / "robot_arm.dat"  # provenance: tests/data/README.md
 
 #: (order, method) -> MSE reached with one seed
 Sweep = dict[tuple[int, str], float]
@@ -48,7 +48,7 @@ class Timed:
 
 def records() -> list[IoRecord]:
     rig = simulated_record(PRESETS["paper-fpa2"], prbs(1024, 1.0, 10, seed=0), seed=0)
-    return [load(SHARED_DATA / "robot_arm.dat", ts_s=0.01), rig]
+    return [load(ROBOT_ARM, ts_s=0.01), rig]
 
 
 def costs(record: IoRecord, split: int) -> dict[int, OneStepCost]:

@@ -10,7 +10,8 @@ import pytest
 
 from ufmd.arx import ModelWarning
 
-SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+#: Measured data the tests use, with its provenance and licence (tests/data/README.md).
+TEST_DATA = Path(__file__).resolve().parent / "data"
 
 
 @pytest.fixture(autouse=True)

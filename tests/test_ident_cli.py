@@ -5,7 +5,7 @@ import shutil
 
 import pytest
 
-from conftest import SHARED_DATA
+from conftest import TEST_DATA
 from ufmd.arx import load_model
 from ufmd.cli import main
 
@@ -13,7 +13,7 @@ from ufmd.cli import main
 def test_identify_writes_summaries_models_and_figures(tmp_path, capsys):
     out = tmp_path / "out"
     code = main([
-        "identify", str(SHARED_DATA / "robot_arm_dat.mat"), "--ts", "0.01", "--orders", "2-5",
+        "identify", str(TEST_DATA / "robot_arm_dat.mat"), "--ts", "0.01", "--orders", "2-5",
         "--methods", "ls,csa,fpa", "--generations", "100", "--out", str(out), "--progress",
     ])
     captured = capsys.readouterr()
@@ -40,7 +40,7 @@ def test_identify_writes_summaries_models_and_figures(tmp_path, capsys):
 
 
 def test_identify_from_a_csv_with_named_columns_without_figures(tmp_path, capsys):
-    source = (SHARED_DATA / "robot_arm.dat").read_text().split()
+    source = (TEST_DATA / "robot_arm.dat").read_text().split()
     rows = [f"{0.01 * k:.2f},{source[2 * k]},{source[2 * k + 1]}" for k in range(len(source) // 2)]
     data = tmp_path / "run.csv"
     data.write_text("t,torque,accel\n" + "\n".join(rows) + "\n")
@@ -62,7 +62,7 @@ def test_identify_from_a_csv_with_named_columns_without_figures(tmp_path, capsys
 )
 def test_identify_reports_bad_input_with_exit_status_two(tmp_path, capsys, arguments, message):
     data = tmp_path / "robot_arm.dat"
-    shutil.copy(SHARED_DATA / "robot_arm.dat", data)
+    shutil.copy(TEST_DATA / "robot_arm.dat", data)
     assert main(["identify", str(data), "--orders", "2", "--methods", "ls", *arguments]) == 2
     assert message in capsys.readouterr().err
 

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import scipy.io
 
-from conftest import SHARED_DATA
+from conftest import TEST_DATA
 from ufmd.ident.data import DataError, Selection, load, parse_column
 
 U = np.array([0.1, -0.2, 0.3, 0.0, 0.5])
@@ -58,8 +58,8 @@ def test_npz_vectors_by_name(tmp_path):
 
 
 def test_daisy_dat_and_mat_hold_the_same_record():
-    dat = load(SHARED_DATA / "robot_arm.dat", ts_s=0.01)
-    mat = load(SHARED_DATA / "robot_arm_dat.mat", ts_s=0.01)
+    dat = load(TEST_DATA / "robot_arm.dat", ts_s=0.01)
+    mat = load(TEST_DATA / "robot_arm_dat.mat", ts_s=0.01)
     assert dat.samples == mat.samples == 1024
     np.testing.assert_array_equal(dat.u, mat.u)
     np.testing.assert_array_equal(dat.y, mat.y)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from conftest import SHARED_DATA
+from conftest import TEST_DATA
 from ufmd.arx import PRESETS
 from ufmd.ident import report
 from ufmd.ident.data import load, simulated_record
@@ -13,8 +13,8 @@ from ufmd.reference import prbs
 
 @pytest.fixture(scope="module")
 def daisy_sweeps():
-    dat = run_sweep(load(SHARED_DATA / "robot_arm.dat", ts_s=0.01))
-    mat = run_sweep(load(SHARED_DATA / "robot_arm_dat.mat", ts_s=0.01))
+    dat = run_sweep(load(TEST_DATA / "robot_arm.dat", ts_s=0.01))
+    mat = run_sweep(load(TEST_DATA / "robot_arm_dat.mat", ts_s=0.01))
     return dat, mat
 
 
@@ -59,7 +59,7 @@ def test_least_squares_is_the_floor_of_every_search(daisy_sweeps):
 
 
 def test_no_stable_model_means_no_choice():
-    dat = run_sweep(load(SHARED_DATA / "robot_arm.dat", ts_s=0.01), SweepOptions(orders=(5,), methods=("ls",)))
+    dat = run_sweep(load(TEST_DATA / "robot_arm.dat", ts_s=0.01), SweepOptions(orders=(5,), methods=("ls",)))
     choice = choose_best(dat.rows, "ls")
     assert choice.row is None and "no stable model" in choice.reason
 
@@ -75,7 +75,7 @@ def test_the_simulated_rig_sweep_recovers_its_order_two_model():
 
 
 def test_searches_are_reproducible_and_seeded_per_order_and_method():
-    record = load(SHARED_DATA / "robot_arm.dat", ts_s=0.01)
+    record = load(TEST_DATA / "robot_arm.dat", ts_s=0.01)
     options = SweepOptions(orders=(3, 4), methods=("csa", "fpa"))
     a, b = run_sweep(record, options), run_sweep(record, options)
     assert [r.estimate.model for r in a.rows] == [r.estimate.model for r in b.rows]
