@@ -1,11 +1,12 @@
 """Run the shipped unit, systemd/ufmd.service, under a real systemd in a throw-away container.
 
 The container is booted by `systemd-container`, a tool of the development machines and CI that
-is not part of this repository: it is looked up beside the checkout, as
-../shared/tools/systemd-container, and `unavailable()` says why tests must skip when it, root or
-systemd-nspawn is missing. The tool boots systemd on a tmpfs root with this machine's /usr
-read-only, a loopback-only network and its own /tmp, starts the given unit with the boot, runs
-a check script after a delay and returns its output and exit status.
+is not part of this repository: the file named by $UFMD_SYSTEMD_CONTAINER, or else
+`systemd-container` on PATH (.ci/run sets the variable where CI provides the tool), and
+`unavailable()` says why tests must skip when it, root or systemd-nspawn is missing. The tool
+boots systemd on a tmpfs root with this machine's /usr read-only, a loopback-only network and its
+own /tmp, starts the given unit with the boot, runs a check script after a delay and returns its
+output and exit status.
 
 What install.sh would have put in place is bound in, read-only, at the paths the unit names:
 
@@ -40,7 +41,8 @@ import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-TOOL = REPO.parent / "shared" / "tools" / "systemd-container"
+#: The environment variable that names the systemd-container tool (else it is looked up on PATH).
+TOOL_VARIABLE = "UFMD_SYSTEMD_CONTAINER"
 UNIT = REPO / "systemd" / "ufmd.service"
 SIM_CONFIG = REPO / "systemd" / "ufmd-sim.toml"
 
@@ -66,10 +68,23 @@ def _python() -> Path:
     return Path(f"/usr/bin/python{sys.version_info.major}.{sys.version_info.minor}")
 
 
+def tool() -> Path | None:
+    """The systemd-container tool: the file $UFMD_SYSTEMD_CONTAINER names, or the one on PATH."""
+    named = os.environ.get(TOOL_VARIABLE)
+    if named:
+        return Path(named)
+    found = shutil.which("systemd-container")
+    return Path(found) if found else None
+
+
 def unavailable() -> str | None:
     """Why the container cannot run here (a reason to skip), or None."""
-    if not TOOL.is_file():
-        return f"{TOOL} is missing (it exists on the development machines and CI, not in a clone)"
+    found = tool()
+    if found is None:
+        return (f"the systemd-container tool is not found: set {TOOL_VARIABLE} to it or put it on PATH"
+                " (a tool of the development machines and CI, not part of this repository)")
+    if not found.is_file():
+        return f"{TOOL_VARIABLE}={found}: no such file"
     if os.geteuid() != 0:
         return "systemd-container needs root (systemd-nspawn)"
     if shutil.which("systemd-nspawn") is None:
@@ -143,7 +158,7 @@ def run(check: str, config: str, after_s: float = 1.0, timeout_s: float = 90.0, 
             REPO / "systemd/ufmd.sysusers": "/etc/sysusers.d/ufmd.conf",
             root / "masked": "/etc/systemd/system/systemd-networkd-wait-online.service",
         }
-        command = [str(TOOL), "--unit", str(UNIT), "--after", f"{after_s:g}", "--timeout", f"{timeout_s:.0f}"]
+        command = [str(tool()), "--unit", str(UNIT), "--after", f"{after_s:g}", "--timeout", f"{timeout_s:.0f}"]
         for source, target in binds.items():
             command += ["--bind-ro", f"{source}:{target}"]
         command += ["--bind", f"{etc}:/etc/ufmd"]
