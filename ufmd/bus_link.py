@@ -1,10 +1,10 @@
 """The control process's end of the Zenoh interface: the bus runs in a process of its own, and
 this module is all the control process knows of it.
 
-Why a process (DESIGN.md, "Threads and the GIL"): Zenoh's threads, the decoding of requests,
-the encoding of telemetry and the prediction of what requested gains will do all run Python or
-take the GIL; in another process none of them can hold the control thread off. The control
-process holds no Zenoh at all. What crosses over:
+Why a process (docs/architecture.md, "Processes and threads"): Zenoh's threads, the decoding
+of requests, the encoding of telemetry and the prediction of what requested gains will do all
+run Python or take the GIL; in another process none of them can hold the control thread off.
+The control process holds no Zenoh at all. What crosses over:
 
 - telemetry: the loop's ring, in shared memory (ufmd.telemetry), read by the bus process;
 - requests (already validated there) and their replies: the link (ufmd.link), drained without

@@ -1,8 +1,9 @@
 """The fixed-period control cycle and its clocks.
 
-Each period, in this order (DESIGN.md, "The cycle"): wait for the absolute deadline; read the
-HAL; let the supervisor check the sample; compute r(t) → PID → write (or the safe output);
-record the cycle in the preallocated telemetry ring and statistics; apply what the inbox holds.
+Each period, in this order (docs/architecture.md, "The cycle"): wait for the absolute
+deadline; read the HAL; let the supervisor check the sample; compute r(t) → PID → write (or the
+safe output); record the cycle in the preallocated telemetry ring and statistics; apply what the
+inbox holds.
 Read-to-write is timed as the compute time, the first figure of merit.
 
 Two clocks share one interface: `RealClock` sleeps with clock_nanosleep(CLOCK_MONOTONIC,

@@ -1,9 +1,9 @@
 """Real-time set-up of the control thread, and a report of what it obtained.
 
 The set-up runs inside the control thread, after every other part of the daemon is up and just
-before the first cycle (DESIGN.md, "Threads and the GIL"): threads inherit their scheduling from
-their creator, so the policy and the affinity are set on the calling thread alone (its native
-thread id), never on the process. Memory locking is process-wide by nature.
+before the first cycle (docs/architecture.md, "Processes and threads"): threads inherit their
+scheduling from their creator, so the policy and the affinity are set on the calling thread
+alone (its native thread id), never on the process. Memory locking is process-wide by nature.
 
 Steps, in the order they run (the slow memory steps first, SCHED_FIFO last, so that start-up
 work never runs at real-time priority):

@@ -1,7 +1,8 @@
 """The supervisor: the daemon's states, the checks made on every sample, and the latched fault.
 
-States (DESIGN.md): IDLE (output held safe) -> ARMED -> RUNNING; any fault -> FAULT, latched
-until an explicit reset, which returns to IDLE; STOPPED is final. Only RUNNING drives the motor.
+States (docs/architecture.md, "States and safety"): IDLE (output held safe) -> ARMED ->
+RUNNING; any fault -> FAULT, latched until an explicit reset, which returns to IDLE; STOPPED is
+final. Only RUNNING drives the motor.
 
 `check` runs in the hot path once per cycle: a handful of float comparisons, no allocation on
 the good path. It returns the reason of the first failed check, or None.
