@@ -16,25 +16,25 @@ REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("ufmd", "drivers", "hal_sim")
 _LINT = "import sys; from importlinter.cli import lint_imports_command; sys.exit(lint_imports_command())"
 
-#: For each contract (by its name in pyproject.toml): the module file of the copy that gets one
-#: more import, that import, and the line of the chain the checker must print for it.
+#: For each contract (by its name in pyproject.toml): a module of the copy, and a module that
+#: contract forbids it, which it is made to import.
 VIOLATIONS = {
     "The laws (PID, ARX, references, metrics, the supervisor's checks) import no machinery":
-        ("ufmd/pid.py", "import ufmd.loop", "ufmd.pid -> ufmd.loop"),
+        ("ufmd.pid", "ufmd.loop"),
     "The control process (loop, real-time set-up, composition root) holds no bus and no Zenoh":
-        ("ufmd/loop.py", "import zenoh", "ufmd.loop -> zenoh"),
+        ("ufmd.loop", "zenoh"),
     "The drivers and the simulated rig never import the bus, the daemon or Zenoh":
-        ("drivers/serial_daq.py", "import ufmd.daemon", "drivers.serial_daq -> ufmd.daemon"),
+        ("drivers.serial_daq", "ufmd.daemon"),
     "The drivers never import the simulated rig, which shares only the wire protocol with them":
-        ("drivers/can_daq.py", "import hal_sim.simhal", "drivers.can_daq -> hal_sim.simhal"),
+        ("drivers.can_daq", "hal_sim.simhal"),
     "The offline tools (identification, tuning, the searches) use the laws, never the daemon, the loop or the bus":
-        ("ufmd/ident/sweep.py", "import ufmd.bus", "ufmd.ident.sweep -> ufmd.bus"),
+        ("ufmd.ident.sweep", "ufmd.bus"),
     "The clients (ufmd gains, status, cmd, watch, tune --apply) import nothing of the daemon's side":
-        ("ufmd/client_commands.py", "import ufmd.store", "ufmd.client_commands -> ufmd.store"),
+        ("ufmd.client_commands", "ufmd.store"),
     "The daemon, its bus and the client commands never import the offline tools":
-        ("ufmd/bus_process.py", "import ufmd.tune.tuner", "ufmd.bus_process -> ufmd.tune.tuner"),
+        ("ufmd.bus_process", "ufmd.tune.tuner"),
     "The wire protocols (COBS, CRC-16, messages, CAN ids, scaling, device facts) import nothing of the host side":
-        ("drivers/crc16.py", "import ufmd.hal", "drivers.crc16 -> ufmd.hal"),
+        ("drivers.crc16", "ufmd.hal"),
 }
 
 
@@ -69,15 +69,15 @@ def test_each_contract_breaks_on_an_import_it_forbids(tmp_path):
     for package in PACKAGES:
         shutil.copytree(REPO / package, tmp_path / package, ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copy(REPO / "pyproject.toml", tmp_path)
-    for path, statement, _ in VIOLATIONS.values():
-        with open(tmp_path / path, "a", encoding="utf-8") as f:
-            f.write(f"\n{statement}  # a deliberate violation (tests/test_layers.py)\n")
+    for module, imported in VIOLATIONS.values():
+        with open(tmp_path / (module.replace(".", "/") + ".py"), "a", encoding="utf-8") as f:
+            f.write(f"\nimport {imported}  # a deliberate violation (tests/test_layers.py)\n")
 
     result = lint_imports(tmp_path)
 
     report = result.stdout + result.stderr
     assert result.returncode == 1, report
     assert f"Contracts: 0 kept, {len(VIOLATIONS)} broken." in report
-    for name, (_, _, chain) in VIOLATIONS.items():
+    for name, (module, imported) in VIOLATIONS.items():
         assert f"{name} BROKEN" in report
-        assert chain in report
+        assert f"{module} -> {imported} (l." in report
