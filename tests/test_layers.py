@@ -31,7 +31,7 @@ VIOLATIONS = {
         ("ufmd.ident.sweep", "ufmd.bus"),
     "The clients (ufmd gains, status, cmd, watch, tune --apply) import nothing of the daemon's side":
         ("ufmd.client_commands", "ufmd.store"),
-    "The daemon, its bus and the client commands never import the offline tools":
+    "The command line, the daemon, its bus and the client commands never import the offline tools":
         ("ufmd.bus_process", "ufmd.tune.tuner"),
     "The wire protocols (COBS, CRC-16, messages, CAN ids, scaling, device facts) import nothing of the host side":
         ("drivers.crc16", "ufmd.hal"),
