@@ -1,7 +1,8 @@
 """The supervisor: the daemon's states, the checks made on every sample, and the latched fault.
 
-States (DESIGN.md): IDLE (output held safe) -> ARMED -> RUNNING; any fault -> FAULT, latched
-until an explicit reset, which returns to IDLE; STOPPED is final. Only RUNNING drives the motor.
+States (docs/architecture.md, "States and safety"): IDLE (output held safe) -> ARMED ->
+RUNNING; any fault -> FAULT, latched until an explicit reset, which returns to IDLE; STOPPED is
+final. Only RUNNING drives the motor.
 
 `check` runs in the hot path once per cycle: the checks of ufmd.checks (the law the tuner
 compiles too) on the sample and the history kept here, a handful of float comparisons, no
