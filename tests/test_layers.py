@@ -25,7 +25,7 @@ VIOLATIONS = {
         ("ufmd.loop", "zenoh"),
     "The drivers and the simulated rig never import the bus, the daemon or Zenoh":
         ("drivers.serial_daq", "ufmd.daemon"),
-    "The drivers never import the simulated rig, which shares only the wire protocol with them":
+    "The drivers and the simulated rig share only the wire protocol (ufmd.protocol), never each other":
         ("drivers.can_daq", "hal_sim.simhal"),
     "The offline tools (identification, tuning, the searches) use the laws, never the daemon, the loop or the bus":
         ("ufmd.ident.sweep", "ufmd.bus"),
@@ -34,7 +34,7 @@ VIOLATIONS = {
     "The command line, the daemon, its bus and the client commands never import the offline tools":
         ("ufmd.bus_process", "ufmd.tune.tuner"),
     "The wire protocols (COBS, CRC-16, messages, CAN ids, scaling, device facts) import nothing of the host side":
-        ("drivers.crc16", "ufmd.hal"),
+        ("ufmd.protocol.crc16", "ufmd.hal"),
 }
 
 
