@@ -76,7 +76,8 @@ def test_real_clock_sleeps_to_absolute_deadlines():
 def test_telemetry_ring_wraps_and_reports_sequence_numbers():
     ring = TelemetryRing(16)
     for i in range(40):
-        ring.push(i * 0.01, 0.0, float(i), 0.0, 0.0, 2, 0, 0)
+        ring.row.t_s, ring.row.y_rad = i * 0.01, float(i)
+        ring.push()
     got = ring.since(0)
     # 24's slot is the one the next push writes over: a reader in another process could see it torn
     assert list(got["seq"]) == list(range(25, 40))

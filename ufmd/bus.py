@@ -12,7 +12,7 @@ not, is written from here by an I/O thread.
 
 Keys, under the prefix (default `ufm/<rig_id>`):
 
-    telemetry       publisher: batches of samples
+    telemetry       publisher: batches of samples, the fields of ufmd.telemetry_schema
     status          queryable, and a publisher every status_interval_s and at each change of state
     gains           queryable: the active gains
     gains/set       queryable: a request to set them (a separate key, so that an access-control
@@ -45,6 +45,7 @@ from ufmd.predict import LATE, SKIPPED, Prediction, PredictionWorker
 from ufmd.safety import State
 from ufmd.store import IoWorker
 from ufmd.telemetry import TelemetryRing
+from ufmd.telemetry_schema import FIELDS, TELEMETRY_VERSION
 
 log = logging.getLogger("ufmd.bus")
 
@@ -458,13 +459,8 @@ class Bus:
             "period_s": self.period_s,
             "gains": self._gains_by_revision.get(revision, self._active_gains()),
             "gains_revision": revision,
-            "t": batch["t_s"].tolist(),
-            "r": _finite_list(batch["r_rad"]),
-            "y": _finite_list(batch["y_rad"]),
-            "u": batch["u_volts"].tolist(),
-            "accel": _finite_list(batch["accel_mps2"]),
-            "state": states.tolist(),
-            "missed": batch["missed"].tolist(),
+            "telemetry_v": TELEMETRY_VERSION,
+            **{f.wire: _finite_list(batch[f.name]) if f.is_float else batch[f.name].tolist() for f in FIELDS},
             "fault": self.status_snapshot["fault"],
         }
         self._publish(self._telemetry, body, "msgpack")

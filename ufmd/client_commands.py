@@ -14,6 +14,7 @@ from ufmd.bus_config import DEFAULT_ENDPOINT
 from ufmd.client import Client, ClientError
 from ufmd.messages import COMMANDS, REFERENCE_FIELDS
 from ufmd.pid import PidGains
+from ufmd.telemetry_schema import FIELDS, Field
 
 EXIT_REJECTED = 1
 EXIT_NO_ANSWER = 3
@@ -201,10 +202,15 @@ def _watch_line(state: _WatchState, rate_hz: float) -> str:
     b = state.last
     if not b:
         return "waiting for telemetry..."
-    def last(key: str) -> str:
-        value = b[key][-1]
-        return "   -   " if value is None else f"{value:+.4f}"
     s = STATE_NAMES[b["state"][-1]] if 0 <= b["state"][-1] < len(STATE_NAMES) else str(b["state"][-1])
-    return (f"t={b['t'][-1]:9.2f} s {s:<8} r={last('r')} y={last('y')} rad u={last('u')} V "
-            f"accel={last('accel')} m/s^2 | {rate_hz:7.1f} samples/s, {state.samples} received, "
+    values = " ".join(_watch_value(b, f) for f in FIELDS if f.watch)
+    return (f"t={b['t'][-1]:9.2f} s {s:<8} {values} | {rate_hz:7.1f} samples/s, {state.samples} received, "
             f"{state.lost} lost | {_gains_text(b['gains'])}")
+
+
+def _watch_value(batch: dict[str, Any], field: Field) -> str:
+    """`key=value unit` for the batch's last sample; "-" where it has none (or the daemon, of an
+    older telemetry version, sends no such field)."""
+    value = batch.get(field.wire, [None])[-1]
+    text = "   -   " if value is None else f"{value:+.4f}" if field.is_float else str(value)
+    return f"{field.wire}={text} {field.unit}".rstrip()

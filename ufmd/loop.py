@@ -221,9 +221,9 @@ class ControlLoop:
         state_before = supervisor.state
         try:
             sample = self._sense()
-            r, u = self._act(sample)
+            r, u, computed = self._act(sample)
         except Exception as exc:  # a bug, not the rig: it must fault the loop, never end it
-            sample, r, u = None, math.nan, self._safe_volts
+            sample, r, u, computed = None, math.nan, self._safe_volts, False
             self._fault(f"internal error in the cycle: {type(exc).__name__}: {exc}")
         finished = time.perf_counter_ns()
         y, accel = (sample.hub_angle_rad, sample.tip_accel_mps2) if sample is not None else (math.nan, math.nan)
@@ -232,11 +232,33 @@ class ControlLoop:
         self.stats.record(self._wake_latency_ns, finished - started)
         if supervisor.state is not state_before:
             self._transition()  # before the sample is in the ring: a reader of the ring knows why
-        self.telemetry.push(t_s, r, y, u, accel, supervisor.state, sample is None, self.gains_revision)
+        self._record(t_s, r, y, u, accel, sample is None, computed)
         self.cycle_index += 1
         self.apply_inbox()
         if self.slack is not None:
             self._run_slack()
+
+    def _record(self, t_s: float, r: float, y: float, u: float, accel: float, missed: bool, computed: bool) -> None:
+        """The cycle into the telemetry ring: the fields of ufmd.telemetry_schema, set one by one."""
+        row = self.telemetry.row
+        row.t_s = t_s
+        row.r_rad = r
+        row.y_rad = y
+        row.u_volts = u
+        row.accel_mps2 = accel
+        row.state = self.supervisor.state
+        row.missed = missed
+        row.gains_revision = self.gains_revision
+        pid = self.pid
+        if computed:
+            row.p_volts = pid.p_volts
+            row.i_volts = pid.i_volts
+            row.d_volts = pid.d_volts
+            row.saturated = pid.saturated
+        else:
+            row.p_volts = row.i_volts = row.d_volts = math.nan
+            row.saturated = False
+        self.telemetry.push()
 
     def _sense(self) -> Sample | None:
         """This cycle's sample, checked (None: none came, or the device is gone)."""
@@ -253,17 +275,19 @@ class ControlLoop:
                 self._fault(reason)
         return sample
 
-    def _act(self, sample: Sample | None) -> tuple[float, float]:
-        """The reference and the output of this cycle, written (the safe output unless running)."""
+    def _act(self, sample: Sample | None) -> tuple[float, float, bool]:
+        """The reference and the output of this cycle, written (the safe output unless running),
+        and whether the PID computed this cycle (its terms are then the cycle's)."""
         r = math.nan
+        computed = False
         if self.hal_lost:
-            return r, self._safe_volts
+            return r, self._safe_volts, computed
         if self.supervisor.state is State.RUNNING:
             if sample is None:
                 self.pid.resync()
                 # "hold": the last output again: the device keeps it, and its watchdog is fed
                 if self._hold_on_miss and self._write(self.last_u):
-                    return r, self.last_u
+                    return r, self.last_u, computed
             else:
                 r = self.reference.value((self.cycle_index - self._run_start_cycle) * self.period_s)
                 try:
@@ -271,10 +295,11 @@ class ControlLoop:
                 except NonFiniteInput as exc:
                     self._fault(str(exc))
                 else:
+                    computed = True
                     if self._write(u):
-                        return r, u
+                        return r, u, computed
         self.hal.safe()
-        return r, self._safe_volts
+        return r, self._safe_volts, computed
 
     def _write(self, volts: float) -> bool:
         try:

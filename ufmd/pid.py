@@ -5,8 +5,8 @@ Parallel form with a first-order filter on the derivative, in discrete time with
     e      = r - y
     x      = e (derivative on error) or -y (derivative on measurement: no kick on a step of r)
     d(k)   = alpha d(k-1) + (1 - alpha) (x(k) - x(k-1)) / h,   alpha = Tf / (Tf + h)
-    v      = Kp e + I + Kd d                       (unsaturated output)
-    u      = clip(v, u_min, u_max)
+    v      = Kp e + I + Kd d                       (unsaturated output: the P, I and D terms)
+    u      = clip(v, u_min, u_max)                 (saturated: v was outside [u_min, u_max])
     I(k+1) = I(k) + Ki h e + anti-windup term      (forward Euler: e(k) acts from the next sample)
 
 I is kept in volts, not as the integral of e, so changing Ki never moves the output; changing Kp or
@@ -145,8 +145,10 @@ def pid_law(config: PidConfig, period_s: float) -> PidLaw:
 def pid_step(
     law: PidLaw, kp: float, ki: float, kd: float,
     integral: float, derivative: float, previous_x: float, r: float, y: float,
-) -> tuple[float, float, float, float, float]:
-    """One sample of the law: (u, integral, derivative, x, e) from the state and r, y.
+) -> tuple[float, float, float, float, float, float, float, bool]:
+    """One sample of the law: (u, integral, derivative, x, e, p, d, saturated) from the state
+    and r, y; p and d are the output's P and D terms (its I term is the `integral` passed in),
+    `saturated` says that their sum was clipped.
 
     Plain arithmetic on floats, so that the offline tuner compiles this very function with
     numba for its population loop; `previous_x` NaN means "no previous sample" (no kick at start).
@@ -156,15 +158,18 @@ def pid_step(
     if previous_x != previous_x:
         previous_x = x
     derivative = law.alpha * derivative + law.beta * (x - previous_x)
-    unsaturated = kp * e + integral + kd * derivative
+    p = kp * e
+    d = kd * derivative
+    unsaturated = p + integral + d
     u = law.lo if unsaturated < law.lo else law.hi if unsaturated > law.hi else unsaturated
+    saturated = unsaturated < law.lo or unsaturated > law.hi
     increment = ki * law.h * e
     if law.anti_windup == ANTI_WINDUP_BACK_CALCULATION:
         increment += law.tracking_gain * (u - unsaturated)
     elif law.anti_windup == ANTI_WINDUP_CLAMP:
         if (unsaturated > law.hi and e > 0.0) or (unsaturated < law.lo and e < 0.0):
             increment = 0.0
-    return u, integral + increment, derivative, x, e
+    return u, integral + increment, derivative, x, e, p, d, saturated
 
 
 def bumpless_integral(
@@ -189,10 +194,13 @@ class Pid:
         self.reset()
 
     def update(self, r: float, y: float) -> float:
+        """The output for r, y; its terms stay in `p_volts`, `i_volts`, `d_volts`, `saturated`."""
         if not (math.isfinite(r) and math.isfinite(y)):
             raise NonFiniteInput(f"PID input not finite: r = {r!r}, y = {y!r}")
         g = self.gains
-        u, self._integral, self._derivative, self._previous_x, self._last_error = pid_step(
+        self.i_volts = self._integral
+        (u, self._integral, self._derivative, self._previous_x, self._last_error,
+         self.p_volts, self.d_volts, self.saturated) = pid_step(
             self.law, g.kp, g.ki, g.kd, self._integral, self._derivative, self._previous_x, r, y
         )
         return u
@@ -212,6 +220,8 @@ class Pid:
         self._derivative = 0.0
         self._previous_x = math.nan
         self._last_error = 0.0
+        self.p_volts = self.i_volts = self.d_volts = math.nan  # the last update's terms: none yet
+        self.saturated = False
 
     @property
     def integral_volts(self) -> float:

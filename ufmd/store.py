@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from ufmd.pid import GainBounds, PidGains
+from ufmd.telemetry_schema import FIELDS
 
 log = logging.getLogger("ufmd.store")
 
@@ -140,18 +141,17 @@ class StateStore:
             os.fsync(f.fileno())
 
 
-RECORD_COLUMNS = ("t_s", "r_rad", "y_rad", "u_volts", "accel_mps2", "state")
-
-
-def write_recording(path: Path, columns: dict[str, Any], header: str) -> int:
-    """A run as CSV with a header row (`ufmd identify FILE --input u_volts --output y_rad` reads
-    it); NaN (no reference, no reading) is written as `nan`. Returns the number of rows."""
+def write_recording(path: Path, columns: Any, header: str) -> int:
+    """A run as CSV, a column per telemetry field (ufmd.telemetry_schema) under its name
+    (`ufmd identify FILE --input u_volts --output y_rad` reads it); `columns` maps the names to
+    arrays (telemetry rows do). NaN (no reference, no reading) is written as `nan`. Returns the
+    number of rows."""
     import numpy as np
 
-    table = np.column_stack([np.asarray(columns[name], dtype=float) for name in RECORD_COLUMNS])
+    table = np.column_stack([np.asarray(columns[f.name], dtype=float) for f in FIELDS])
     tmp = path.with_name(f".{path.name}.tmp")
-    np.savetxt(tmp, table, delimiter=",", header=",".join(RECORD_COLUMNS), comments="",
-               fmt=["%.6f", "%.9g", "%.9g", "%.9g", "%.9g", "%d"])
+    np.savetxt(tmp, table, delimiter=",", header=",".join(f.name for f in FIELDS), comments="",
+               fmt=[f.csv_format for f in FIELDS])
     with open(tmp, "rb+") as f:
         os.fsync(f.fileno())
     os.replace(tmp, path)
@@ -161,8 +161,8 @@ def write_recording(path: Path, columns: dict[str, Any], header: str) -> int:
 
 class Recorder:
     """Every cycle of a run on disk, however long the run: the ring is drained off the hot path
-    (by the daemon's main thread, or between cycles in virtual time) into a spool of raw float64
-    rows, one write per drain, and the spool becomes the CSV when the run ends."""
+    (by the daemon's main thread, or between cycles in virtual time) into a spool of the ring's
+    raw rows, one write per drain, and the spool becomes the CSV when the run ends."""
 
     def __init__(self, path: Path, ring: Any) -> None:
         self.path = Path(path)
@@ -173,15 +173,12 @@ class Recorder:
         self._spool = open(self._spool_path, "wb")
 
     def drain(self) -> None:
-        import numpy as np
-
-        batch = self.ring.since(self.next_seq)
-        seqs = batch["seq"]
+        seqs, rows = self.ring.rows_since(self.next_seq)
         if len(seqs) == 0:
             return
         self.lost += int(seqs[0]) - self.next_seq
         self.next_seq = int(seqs[-1]) + 1
-        np.column_stack([batch[name].astype(float) for name in RECORD_COLUMNS]).tofile(self._spool)
+        rows.tofile(self._spool)
 
     def drain_when_half_full(self) -> None:
         if self.ring.seq - self.next_seq >= self.ring.capacity // 2:
@@ -193,9 +190,9 @@ class Recorder:
 
         self.drain()
         self._spool.close()
-        rows = np.fromfile(self._spool_path, dtype=float).reshape(-1, len(RECORD_COLUMNS))
+        rows = np.fromfile(self._spool_path, dtype=self.ring.rows.dtype)
         self._spool_path.unlink()
-        count = write_recording(self.path, {name: rows[:, i] for i, name in enumerate(RECORD_COLUMNS)}, header)
+        count = write_recording(self.path, rows, header)
         return count, self.lost
 
 

@@ -1,17 +1,22 @@
-"""The telemetry ring: the last cycles of the loop, in preallocated columns, written by the
-control thread alone and read by anyone, in this process or another.
+"""The telemetry ring: the last cycles of the loop, one row per cycle in a preallocated buffer,
+written by the control thread alone and read by anyone, in this process or another.
+
+The rows' layout comes from ufmd.telemetry_schema. The writer fills `row` (a ctypes structure,
+so each field is a plain attribute store) during the cycle and `push` copies it into the ring
+in one slice assignment: no per-field work, no allocation.
 
 The ring can live in a shared memory buffer (a memfd the daemon hands to its bus process), so
 that the process that publishes telemetry reads the samples without the control process doing
 anything for it. There is one writer; a reader copies with `since` and learns from the sequence
-numbers what it missed. The writer stores a cycle's fields first and the sequence counter last;
+numbers what it missed. The writer stores a cycle's row first and the sequence counter last;
 on x86-64 (the rig PC) another process sees one thread's stores in that order, so a reader that
-sees the counter sees the fields behind it (a weakly ordered CPU would need a barrier here). The
+sees the counter sees the row behind it (a weakly ordered CPU would need a barrier here). The
 reader reads the counter again after its copy and drops what the writer overwrote meanwhile.
 """
 
 from __future__ import annotations
 
+import ctypes
 import math
 import mmap
 import os
@@ -19,18 +24,16 @@ from typing import Any
 
 import numpy as np
 
-#: The columns, their types and units (the order is the buffer's layout).
-COLUMNS: tuple[tuple[str, str], ...] = (
-    ("t_s", "f8"),  # the cycle's grid time since the loop started
-    ("r_rad", "f8"),  # the reference (NaN when not running)
-    ("y_rad", "f8"),  # the hub angle read (NaN when no sample came)
-    ("u_volts", "f8"),  # the output written (the safe value when not running)
-    ("accel_mps2", "f8"),  # the tip acceleration read
-    ("state", "i1"),  # ufmd.safety.State
-    ("missed", "i1"),  # 1: this cycle had no usable sample (counted against the miss budget)
-    ("gains_revision", "i4"),  # which accepted gain set was active
-)
-_HEADER_BYTES = 64  # the sequence counter and the capacity, padded to a cache line
+from ufmd.telemetry_schema import FIELDS
+
+#: One cycle's record, laid out as C would (what the loop fills, what the ring holds).
+Row = type("Row", (ctypes.Structure,), {
+    "_fields_": [(f.name, np.ctypeslib.as_ctypes_type(np.dtype(f.dtype))) for f in FIELDS],
+    "__slots__": (),  # a misspelt field is an AttributeError, not a value that goes nowhere
+    "__doc__": "One cycle's telemetry: the fields of ufmd.telemetry_schema.FIELDS.",
+})
+ROW_DTYPE = np.dtype(Row)
+_HEADER_BYTES = 64  # the sequence counter, the capacity and the row size, padded to a cache line
 
 
 def capacity_for(requested: int) -> int:
@@ -39,7 +42,7 @@ def capacity_for(requested: int) -> int:
 
 
 def buffer_bytes(capacity: int) -> int:
-    return _HEADER_BYTES + sum(np.dtype(t).itemsize * capacity for _, t in COLUMNS)
+    return _HEADER_BYTES + ROW_DTYPE.itemsize * capacity
 
 
 class TelemetryRing:
@@ -52,52 +55,51 @@ class TelemetryRing:
         self.capacity = size
         self._mask = size - 1
         self._buffer = buffer if buffer is not None else bytearray(buffer_bytes(size))
-        header = np.ndarray((2,), dtype=np.int64, buffer=self._buffer, offset=0)
+        header = np.ndarray((3,), dtype=np.int64, buffer=self._buffer, offset=0)
         self._header = header
         if reader:
-            if int(header[1]) != size:
-                raise ValueError(f"the shared ring holds {int(header[1])} entries, not {size}")
+            if (int(header[1]), int(header[2])) != (size, ROW_DTYPE.itemsize):
+                raise ValueError(
+                    f"the shared ring holds {int(header[1])} rows of {int(header[2])} bytes, not {size} of "
+                    f"{ROW_DTYPE.itemsize}: the writer runs another telemetry schema"
+                )
         else:
-            header[1] = size
-        offset = _HEADER_BYTES
-        self.columns: dict[str, np.ndarray] = {}
-        for name, dtype in COLUMNS:
-            column = np.ndarray((size,), dtype=dtype, buffer=self._buffer, offset=offset)
-            self.columns[name] = column
-            setattr(self, name, column)
-            offset += column.nbytes
+            header[1], header[2] = size, ROW_DTYPE.itemsize
+        self.rows = np.ndarray((size,), dtype=ROW_DTYPE, buffer=self._buffer, offset=_HEADER_BYTES)
+        self.row = Row()
+        self._row_bytes = memoryview(self.row).cast("B")
+        self._ring_bytes = memoryview(self._buffer).cast("B")
+        self._seq = int(header[0])
 
     @property
     def seq(self) -> int:
         return int(self._header[0])
 
-    def push(
-        self, t_s: float, r: float, y: float, u: float, accel: float, state: int, missed: int, gains_revision: int
-    ) -> None:
-        header = self._header
-        seq = int(header[0])
-        i = seq & self._mask
-        self.t_s[i] = t_s
-        self.r_rad[i] = r
-        self.y_rad[i] = y
-        self.u_volts[i] = u
-        self.accel_mps2[i] = accel
-        self.state[i] = state
-        self.missed[i] = missed
-        self.gains_revision[i] = gains_revision
-        header[0] = seq + 1
+    def push(self) -> None:
+        """Store `row` as the next cycle (the writer's call)."""
+        seq = self._seq
+        start = _HEADER_BYTES + (seq & self._mask) * ROW_DTYPE.itemsize
+        self._ring_bytes[start:start + ROW_DTYPE.itemsize] = self._row_bytes
+        self._seq = seq + 1
+        self._header[0] = seq + 1
 
-    def since(self, first_seq: int) -> dict[str, np.ndarray]:
-        """Copies of the cycles from `first_seq` on that are still in the ring."""
+    def rows_since(self, first_seq: int) -> tuple[np.ndarray, np.ndarray]:
+        """The sequence numbers and a copy of the rows from `first_seq` on still in the ring."""
         end = self.seq
         start = max(first_seq, end - self.capacity, 0)
-        idx = np.arange(start, end) & self._mask
-        out = {name: column[idx] for name, column in self.columns.items()}
-        out["seq"] = np.arange(start, end)
+        seqs = np.arange(start, end)
+        rows = self.rows[seqs & self._mask]
         overwritten = self.seq - self.capacity  # entries at or below it may be written over now
         if overwritten >= start:
-            keep = out["seq"] > overwritten
-            out = {k: v[keep] for k, v in out.items()}
+            keep = seqs > overwritten
+            seqs, rows = seqs[keep], rows[keep]
+        return seqs, rows
+
+    def since(self, first_seq: int) -> dict[str, np.ndarray]:
+        """`rows_since` as columns by field name, and "seq"."""
+        seqs, rows = self.rows_since(first_seq)
+        out = {f.name: rows[f.name] for f in FIELDS}
+        out["seq"] = seqs
         return out
 
 

@@ -153,8 +153,8 @@ def _run(neg_a, b, nk, gains, r, d_in, d_out, law: PidLaw, flex: FlexCoefficient
             if faulted[p]:
                 _forget_from(k, y_out[p], u_out[p], applied_out[p])
                 break
-            u, integral, derivative, previous_x, _ = _pid_step(
-                law, kp, ki, kd, integral, derivative, previous_x, r[k], measured)
+            u, integral, derivative, previous_x = _pid_step(
+                law, kp, ki, kd, integral, derivative, previous_x, r[k], measured)[:4]
             if dac_step > 0.0:
                 volts = dac_lo + min(round((u - dac_lo) / dac_step), dac_max_code) * dac_step
             else:
