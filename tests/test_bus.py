@@ -13,6 +13,7 @@ import zenoh
 from daemon_process import running_daemon, wait_for
 from ufmd import messages
 from ufmd.pid import PidGains
+from ufmd.telemetry_schema import FIELDS, TELEMETRY_VERSION
 
 
 def next_batch_from(subscriber, client, t_min_s: float, deadline_s: float = 5.0) -> dict:
@@ -35,6 +36,9 @@ def test_set_gains_then_telemetry_and_status_show_them_and_a_restart_keeps_them(
         batch = next_batch_from(subscriber, client, answer["t_s"])
         assert batch["gains"] == messages.gains_map(new)
         assert batch["gains_revision"] == answer["revision"] == 1
+        assert batch["telemetry_v"] == TELEMETRY_VERSION
+        assert {f.wire: len(batch[f.wire]) for f in FIELDS} == {f.wire: batch["n"] for f in FIELDS}
+        assert batch["revision"] == [1] * batch["n"]
         status = client.status()
         assert status["gains"] == messages.gains_map(new) and status["bus"]["gains_accepted"] == 1
     with running_daemon(tmp_path) as daemon, daemon.client() as client:

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from daemon_process import free_port
+from ufmd.telemetry_schema import FIELDS
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -125,7 +126,7 @@ def test_a_recorded_run_can_be_identified(tmp_path):
     run = ufmd("run", "--sim", "--duration", "21", "--virtual-time", "--record", str(record))
     assert run.returncode == 0 and "2100 samples recorded" in run.stdout
     header = record.read_text().splitlines()[0]
-    assert header == "t_s,r_rad,y_rad,u_volts,accel_mps2,state"
+    assert header == ",".join(f.name for f in FIELDS)
     ident = ufmd("identify", str(record), "--input", "u_volts", "--output", "y_rad", "--orders", "2",
                  "--methods", "ls", "--no-figures", "--no-progress")
     assert ident.returncode == 0, ident.stderr

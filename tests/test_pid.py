@@ -122,3 +122,17 @@ def test_bad_pid_config_says_which_setting(kwargs, match):
 def test_gains_must_be_finite():
     with pytest.raises(ValueError, match="kp"):
         PidGains(math.nan, 1, 1)
+
+
+@settings(max_examples=80, deadline=None)
+@given(gains_st, st.sampled_from(["back-calculation", "clamp", "none"]), st.floats(0.1, 5), signal_st, signal_st)
+def test_the_terms_sum_to_the_output_before_clipping_and_saturated_says_it_was_clipped(gains, mode, limit, rs, ys):
+    cfg = PidConfig(anti_windup=mode, output_min_volts=-limit, output_max_volts=limit)
+    pid = Pid(gains, cfg, PERIOD_S)
+    for r, y in zip(rs, ys):
+        integral = pid.integral_volts
+        u = pid.update(r, y)
+        total = pid.p_volts + pid.i_volts + pid.d_volts
+        assert pid.i_volts == integral and pid.p_volts == gains.kp * (r - y)
+        assert u == min(max(total, -limit), limit)
+        assert pid.saturated == (not -limit <= total <= limit)
