@@ -26,12 +26,15 @@ import numpy as np
 
 from ufmd.telemetry_schema import FIELDS
 
-#: One cycle's record, laid out as C would (what the loop fills, what the ring holds).
-Row = type("Row", (ctypes.Structure,), {
-    "_fields_": [(f.name, np.ctypeslib.as_ctypes_type(np.dtype(f.dtype))) for f in FIELDS],
-    "__slots__": (),  # a misspelt field is an AttributeError, not a value that goes nowhere
-    "__doc__": "One cycle's telemetry: the fields of ufmd.telemetry_schema.FIELDS.",
-})
+
+class Row(ctypes.Structure):
+    """One cycle's telemetry, the fields of ufmd.telemetry_schema laid out as C would: what the
+    loop fills and the ring holds."""
+
+    _fields_ = [(f.name, np.ctypeslib.as_ctypes_type(np.dtype(f.dtype))) for f in FIELDS]
+    __slots__ = ()  # a misspelt field is an AttributeError, not a value stored where nobody reads
+
+
 ROW_DTYPE = np.dtype(Row)
 _HEADER_BYTES = 64  # the sequence counter, the capacity and the row size, padded to a cache line
 
@@ -61,7 +64,7 @@ class TelemetryRing:
             if (int(header[1]), int(header[2])) != (size, ROW_DTYPE.itemsize):
                 raise ValueError(
                     f"the shared ring holds {int(header[1])} rows of {int(header[2])} bytes, not {size} of "
-                    f"{ROW_DTYPE.itemsize}: the writer runs another telemetry schema"
+                    f"{ROW_DTYPE.itemsize}: its writer runs with another capacity or another telemetry schema"
                 )
         else:
             header[1], header[2] = size, ROW_DTYPE.itemsize
