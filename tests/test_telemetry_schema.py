@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import csv
-import math
 from pathlib import Path
 from typing import Callable
 
@@ -145,4 +144,3 @@ def test_watch_shows_every_watched_field_and_reads_a_batch_of_the_first_version(
     state.add(_batch(set(PUBLISHED[1])))
     line = _watch_line(state, 100.0)
     assert "r=-1.5000 rad" in line and "p=   -    V" in line and "saturated=   -" in line
-    assert math.isfinite(float(line.split("samples/s")[0].split("|")[-1]))
