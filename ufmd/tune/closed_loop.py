@@ -174,8 +174,8 @@ def _compile_run(key: str):  # pragma: no cover - compiled
                     faulted[p] = True
                     _forget_from(k, y_out[p], u_out[p], applied_out[p])
                     break
-                u, integral, derivative, previous_x, _ = _pid_step(
-                    law, kp, ki, kd, integral, derivative, previous_x, r[k], measured)
+                u, integral, derivative, previous_x = _pid_step(
+                    law, kp, ki, kd, integral, derivative, previous_x, r[k], measured)[:4]
                 volts = _dac_output_volts(dac, u)
                 y_out[p, k] = measured
                 u_out[p, k] = u
