@@ -171,3 +171,28 @@ def test_daemon_is_ready_after_start_feeds_the_watchdog_and_says_stopping_on_sig
     assert stopping[-1]["STATUS"] == "stopping, output safe"
     assert proc.returncode == 0, err
     assert "real time: " in err and "ufmd: stopped, output safe (0 V, confirmed by the sim device)" in out
+
+
+def test_the_heartbeat_runs_at_its_creators_companion_priority(notify_socket):
+    """It takes the GIL each tick: at normal priority, a busy neighbour could preempt it holding it."""
+    seen: dict[str, object] = {}
+
+    def creator() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(2))
+        except PermissionError:
+            seen["refused"] = True
+            return
+        notifier = Notifier.from_environ({"NOTIFY_SOCKET": notify_socket.name})
+        with Heartbeat(notifier, lambda: 0, lambda: "IDLE", interval_s=0.05, watchdog=False) as heartbeat:
+            notify_socket.receive_until(lambda m: "STATUS" in m, 10)
+            tid = heartbeat._thread.native_id
+            seen.update(policy=os.sched_getscheduler(tid), priority=os.sched_getparam(tid).sched_priority)
+        notifier.close()
+
+    thread = threading.Thread(target=creator)
+    thread.start()
+    thread.join(30)
+    if seen.get("refused"):
+        pytest.skip("SCHED_FIFO refused here")
+    assert seen["policy"] & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO and seen["priority"] == 2

@@ -9,6 +9,7 @@ whose loop is stalled stays silent, and systemd restarts it.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import socket
@@ -97,10 +98,12 @@ class Heartbeat:
         self.interval_s = interval_s
         self.watchdog = watchdog
         self._stop = threading.Event()
+        self._scheduling = (os.SCHED_OTHER, os.sched_param(0))
         self._thread = threading.Thread(target=self._run, name="ufmd-heartbeat", daemon=True)
 
     def __enter__(self) -> Heartbeat:
         if self.notifier.enabled:
+            self._scheduling = (os.sched_getscheduler(0), os.sched_getparam(0))
             self._thread.start()
         return self
 
@@ -110,6 +113,10 @@ class Heartbeat:
             self._thread.join()
 
     def _run(self) -> None:
+        # The creator's scheduling (a real-time daemon's companion priority, ufmd.rt), which a
+        # thread started by a SCHED_RESET_ON_FORK thread loses: this one takes the GIL each tick.
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, *self._scheduling)
         last = self.progress()
         while not self._stop.wait(self.interval_s):
             now = self.progress()
