@@ -11,8 +11,11 @@ as a busy host would inflict. `serial`: 100 Hz over the emulated serial board
 (`ufmd sim-device serial`, wall clock) in another process, at SCHED_FIFO 70 as a hardware board
 answers whatever the host runs (without it, the burners starve the board itself: 5 of its replies
 in a row came later than 7.5 ms once in the first seconds of a run); `sim`: 1 kHz on the simulated rig.
-A row per run: faults (the target is none), and what was counted instead (late wakes, missed
-periods, cycles without a sample, overruns).
+A row per run: faults (the target is none), what was counted instead (late wakes, missed
+periods, cycles without a sample, overruns), and each CPU's steal time over the run (the time the
+hypervisor did not run this virtual machine's CPU although it had work: a stalled virtual CPU
+stops whatever runs on it, the emulated board included, as no hardware board would be). A run
+that faults keeps its configuration and logs in a folder it names.
 
 `--true-faults` checks that real faults still latch, in the same conditions (burners, 1 kHz sim or
 100 Hz serial): an encoder jump and a stuck encoder on the rig, and the serial board vanishing
@@ -27,6 +30,7 @@ import csv
 import os
 import random
 import re
+import shutil
 import signal
 import socket
 import subprocess
@@ -47,6 +51,14 @@ SUMMARY = re.compile(
 )
 FAULT_LINE = re.compile(r"cycle (\d+): fault: (.*)")
 BOARD_FIFO_PRIORITY = 70
+
+
+def steal_ms() -> list[float]:
+    """Time each CPU of this virtual machine was runnable but not run by the hypervisor, so far."""
+    ticks = os.sysconf("SC_CLK_TCK")
+    with open("/proc/stat") as f:
+        rows = [line.split() for line in f if line.startswith("cpu") and line[3].isdigit()]
+    return [int(row[8]) * 1000 / ticks for row in rows]
 
 
 def free_port() -> int:
@@ -148,7 +160,8 @@ def campaign(name: str, runs: int, minutes: float, pauses: int, burner_count: in
     print(f"campaign {name}: {runs} runs x {minutes:g} min at {rate}; {burner_count} CPU burners, "
           f"{pauses} pauses of 20-80 ms each; kernel {os.uname().release}, {os.cpu_count()} cpus"
           + (f"; {' '.join(rt_toml.split())}" if rt_toml else ""), flush=True)
-    print("run | faults | cycles | late wakes | missed periods | cycles without a sample | overruns | wake p99 / max (us) | fault reasons")
+    print("run | faults | cycles | late wakes | missed periods | cycles without a sample | overruns | wake p99 / max (us) "
+          "| steal per CPU (ms) | fault reasons")
     totals = {"faults": 0, "late": 0, "missed": 0, "misses": 0, "overruns": 0}
     for k in range(runs):
         with tempfile.TemporaryDirectory(prefix="ufmd-false-faults-") as t, burners(burner_count):
@@ -156,13 +169,22 @@ def campaign(name: str, runs: int, minutes: float, pauses: int, burner_count: in
             with (serial_board(tmp) if name == "serial" else contextlib.nullcontext((None, None))) as (_, port):
                 config = tmp / "ufmd.toml"
                 config.write_text(daemon_toml(name, tmp, port, rt_toml))
+                steal_before = steal_ms()
                 result = run_daemon(config, minutes * 60, pauses, seed + k)
+                steal = "/".join(f"{after - before:.0f}" for before, after in zip(steal_before, steal_ms()))
+            if result.faults():
+                kept = Path(tempfile.mkdtemp(prefix=f"ufmd-false-faults-run{k + 1}-"))
+                for log in tmp.glob("*.*"):
+                    if log.is_file():
+                        shutil.copy(log, kept)
+                print(f"(run {k + 1} faulted: its configuration and logs are kept in {kept})", flush=True)
         s = result.summary()
         reasons = "; ".join(text for _, text in result.faults()) or "-"
         for key in totals:
             totals[key] += int(s[key])
         print(f"{k + 1} | {int(s['faults'])} | {int(s['cycles'])} | {int(s['late'])} | {int(s['missed'])} | "
-              f"{int(s['misses'])} | {int(s['overruns'])} | {s['wake99']:.0f} / {s['wakemax']:.0f} | {reasons}", flush=True)
+              f"{int(s['misses'])} | {int(s['overruns'])} | {s['wake99']:.0f} / {s['wakemax']:.0f} | {steal} | {reasons}",
+              flush=True)
     print(f"total | {totals['faults']} faults | late wakes {totals['late']}, missed periods {totals['missed']}, "
           f"cycles without a sample {totals['misses']}, overruns {totals['overruns']}", flush=True)
 
