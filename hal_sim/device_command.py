@@ -18,7 +18,6 @@ import signal
 import sys
 import threading
 import time
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -52,16 +51,13 @@ def register(subparsers: Any) -> None:
 
 def _device_config(args: argparse.Namespace) -> Any:
     from hal_sim.daq_device import DeviceConfig
+    from ufmd.config import toml_tables
+    from ufmd.textfile import read_text
     from ufmd.typed import ConfigError, build
 
     config = DeviceConfig()
     if args.config is not None:
-        try:
-            data = tomllib.loads(args.config.read_text())
-        except OSError as exc:
-            raise ConfigError(f"{args.config}: cannot read: {exc.strerror}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{args.config}: not valid TOML: {exc}") from None
+        data = toml_tables(read_text(args.config, ConfigError), str(args.config))
         unknown = sorted(set(data) - {"device"})
         if unknown:
             raise ConfigError(f"{args.config}: unknown section(s) [{'], ['.join(unknown)}]; known: [device]")

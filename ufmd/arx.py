@@ -19,6 +19,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ufmd.textfile import read_text
+
 
 class ModelError(ValueError):
     """A model file or preset is malformed, or an operation is undefined for this model."""
@@ -341,10 +343,6 @@ def load_model(spec: str | Path) -> ArxModel:
         raise ModelError(
             f"{spec_text}: neither a preset ({', '.join(sorted(PRESETS))}) nor an existing file"
         )
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ModelError(f"{path}: cannot read: {exc.strerror}") from None
-    model = ArxModel.from_toml(text, str(path))
+    model = ArxModel.from_toml(read_text(path, ModelError), str(path))
     check_model(model, str(path))
     return model

@@ -8,7 +8,8 @@ when valid; the control loop applies them at a cycle boundary and its reply name
 Telemetry goes out with congestion control DROP: a slow subscriber loses batches (it sees the
 gap in the sequence numbers), nobody waits. A change of state (a fault, a command) is published
 at once, in status and telemetry, with the reason. The audit log of every request, accepted or
-not, is written from here by an I/O thread.
+not, is written from here by an I/O thread, and every rejection and every change of the gains is
+in the daemon's log too.
 
 Keys, under the prefix (default `ufm/<rig_id>`):
 
@@ -17,6 +18,7 @@ Keys, under the prefix (default `ufm/<rig_id>`):
     gains           queryable: the active gains
     gains/set       queryable: a request to set them (a separate key, so that an access-control
                     list can let viewers read the gains and only operators set them)
+    gains/reset     queryable: a request to go back to the configured gains (judged as a set)
     cmd/<name>      queryable: arm, start, disarm, stop, reset, reference
     alive           liveliness token
 """
@@ -28,6 +30,7 @@ import itertools
 import json
 import logging
 import os
+import re
 import select
 import time
 from dataclasses import dataclass, field
@@ -77,6 +80,11 @@ def session_config(
     return config
 
 
+def zenoh_error_text(exc: BaseException) -> str:
+    """Zenoh's error for a person: without the Rust source locations it appends (` at …/tcp.rs:61.`)."""
+    return re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(exc)).strip()
+
+
 class Counters:
     __slots__ = (
         "gains_accepted", "gains_rejected", "commands_accepted", "commands_rejected", "status_queries",
@@ -102,6 +110,7 @@ class _Pending:
     reply: dict[str, Any] | None = None  # the control loop's, once it came
     replied_s: float = 0.0  # when it came
     audit: dict[str, Any] = field(default_factory=dict)
+    reset: bool = False  # a gains reset: back to the configured gains
 
 
 def _format_asked(query: zenoh.Query) -> Format:
@@ -119,9 +128,13 @@ class Bus:
         status: dict[str, Any],
         audit: IoWorker | None = None,
         predictions: PredictionWorker | None = None,
+        configured: PidGains | None = None,
+        gains_origin: str = "",
     ) -> None:
         """`status`: the control process's first snapshot (ufmd.daemon.status_snapshot);
-        `predictions`: the worker that runs requested gains on the simulated twin."""
+        `predictions`: the worker that runs requested gains on the simulated twin; `configured`:
+        the gains a reset returns to (default: the first active ones); `gains_origin`: where the
+        first active gains came from."""
         self.config = config
         self.keys = Keys(config.key_prefix)
         self.session = session
@@ -132,6 +145,9 @@ class Bus:
         self.predictions = predictions
         self.counters = Counters()
         self.status_snapshot = status
+        self.configured = configured or PidGains(**status["gains"])
+        self.gains_origin = gains_origin or "configured"
+        self.gains_file = audit.store.gains_path if audit is not None else None
         self._fresh: dict[str, Any] = {}  # fields state changes and replies set since the last snapshot
         self._changes: int = status["changes"]  # the loop's count of changes they reflect
         self.period_s: float = status["period_s"]
@@ -158,7 +174,8 @@ class Bus:
 
         self._queryables = [
             s.declare_queryable(key, self._arrival(handle, depth))
-            for key, handle in ((k.gains_set, self._on_gains_set), (k.gains, self._on_gains_get),
+            for key, handle in ((k.gains_set, self._on_gains_set), (k.gains_reset, self._on_gains_reset),
+                                (k.gains, self._on_gains_get),
                                 (k.commands, self._on_command), (k.status, self._on_status_query))
         ]
         self._alive = s.liveliness().declare_token(k.alive)
@@ -258,16 +275,29 @@ class Bus:
         return self.status_snapshot["gains"]
 
     def _on_gains_set(self, query: zenoh.Query) -> None:
-        key = self.keys.gains_set
+        def parse(message: dict[str, Any] | None) -> messages.GainsRequest:
+            if message is None:
+                raise MessageError("gains/set needs a payload: {v, kp, ki, kd}")
+            return messages.parse_gains_request(message, self.bounds)
+
+        self._on_gains_request(query, self.keys.gains_set, parse)
+
+    def _on_gains_reset(self, query: zenoh.Query) -> None:
+        self._on_gains_request(query, self.keys.gains_reset,
+                               lambda message: messages.parse_gains_reset(message, self.configured, self.bounds))
+
+    def _on_gains_request(
+        self, query: zenoh.Query, key: str, parse: Callable[[dict[str, Any] | None], messages.GainsRequest],
+    ) -> None:
+        """Set and reset alike: decoded, judged, audited, predicted, forwarded to the loop."""
         raw = self._payload(query)
         old = self._active_gains()
         fmt: Format = "json" if raw is not None and raw.lstrip()[:1] == b"{" else _format_asked(query)
         message: dict[str, Any] = {}
         try:
-            if raw is None:
-                raise MessageError("gains/set needs a payload: {v, kp, ki, kd}")
-            message, fmt = messages.decode(raw, self.config.max_payload_bytes)
-            request = messages.parse_gains_request(message, self.bounds)
+            if raw is not None:
+                message, fmt = messages.decode(raw, self.config.max_payload_bytes)
+            request = parse(message if raw is not None else None)
         except MessageError as exc:
             self.counters.gains_rejected += 1
             claimed = message.get("requester")
@@ -279,8 +309,9 @@ class Bus:
         gains = request.gains
         pending = _Pending(query, key, fmt, time.monotonic(), gains=gains, prediction=self._prediction(gains), audit={
             "key": key, "old": old, "new": messages.gains_map(gains), "requester": request.requester,
-            "payload_bytes": len(raw)})
-        self._forward(pending, {"command": "gains", "gains": messages.gains_map(gains)})
+            "payload_bytes": 0 if raw is None else len(raw)}, reset=request.reset)
+        self._forward(pending, {"command": "gains", "gains": messages.gains_map(gains), "requester": request.requester,
+                                "reset": request.reset})
 
     def _prediction(self, gains: PidGains) -> Prediction | None:
         """The prediction if known (or none is made), None once one is under way."""
@@ -307,7 +338,8 @@ class Bus:
         else:
             s = self.status_snapshot
             body = {"v": messages.SCHEMA_VERSION, "ok": True, "gains": s["gains"], "cycle": s["gains_since_cycle"],
-                    "revision": s["gains_revision"]}
+                    "revision": s["gains_revision"], "origin": self.gains_origin,
+                    "configured": messages.gains_map(self.configured)}
         self._reply(query, self.keys.gains, body, fmt)
 
     def _on_status_query(self, query: zenoh.Query) -> None:
@@ -358,6 +390,9 @@ class Bus:
                 self._gains_by_revision.pop(next(iter(self._gains_by_revision)))
             self._changed(reply["changes"], gains=messages.gains_map(pending.gains), gains_revision=revision,
                           gains_since_cycle=reply["cycle"])
+            by = pending.audit.get("requester") or "?"
+            when = time.strftime("%Y-%m-%d %H:%M:%S")
+            self.gains_origin = f"reset to the configured gains {when} by {by}" if pending.reset else f"set {when} by {by}"
         if pending.prediction is not None:
             self._answer(reply["id"])
 
@@ -378,6 +413,8 @@ class Bus:
             body = messages.gains_reply(pending.gains, reply["cycle"], reply["gains_revision"])
             body["t_s"] = reply["cycle"] * self.period_s
             body["prediction"] = pending.prediction.note
+            body["reset"] = pending.reset
+            body["saved_to"] = "" if self.gains_file is None else str(self.gains_file)
             if warning:
                 body["warning"] = warning
             self.counters.gains_accepted += 1
@@ -476,14 +513,28 @@ class Bus:
             "v": messages.SCHEMA_VERSION,
             "rig": self.config.rig_id,
             **self.status_snapshot,
+            "gains_origin": self.gains_origin,
+            "configured_gains": messages.gains_map(self.configured),
             "bus": self.counters.as_map(),
             "uptime_s": time.monotonic() - self._started_s,
         }
 
     def _audit(self, record: dict[str, Any]) -> None:
+        _log_request(record)
         if self.audit_io is None:
             return
         self.audit_io.audit({"unix_s": time.time(), "cycle": self.status_snapshot["cycle"], **record})
+
+
+def _log_request(record: dict[str, Any]) -> None:
+    """The daemon's log line of an audited request: every refusal, and every change of the gains
+    (accepted commands are logged by the control process, as the changes of state they make)."""
+    asked = f"{record['key']} from {record.get('requester') or '?'}"
+    if record["result"] != "accepted":
+        log.warning("%s %s: %s", asked, record["result"], record["reason"])
+    elif record.get("new"):
+        new = record["new"]
+        log.info("%s accepted: Kp=%g Ki=%g Kd=%g", asked, new["kp"], new["ki"], new["kd"])
 
 
 def _finite_list(values: Any) -> list[float | None]:

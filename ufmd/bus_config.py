@@ -3,9 +3,18 @@ clients agree on, with no Zenoh in it (a module that only needs the names import
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+_ENDPOINT = re.compile(r"[a-z][a-z0-9-]*/\S+")
+
+
+def endpoint(text: str) -> str:
+    """A Zenoh endpoint as an option gives it, checked for its form (`tcp/127.0.0.1:7447`)."""
+    if not _ENDPOINT.fullmatch(text):
+        raise ValueError(f"'{text}': expected an endpoint <protocol>/<address>, e.g. {DEFAULT_ENDPOINT}")
+    return text
 
 
 @dataclass(frozen=True)
@@ -54,6 +63,10 @@ class Keys:
     @property
     def gains_set(self) -> str:
         return f"{self.prefix}/gains/set"
+
+    @property
+    def gains_reset(self) -> str:
+        return f"{self.prefix}/gains/reset"
 
     @property
     def commands(self) -> str:

@@ -49,13 +49,13 @@ class BusLink:
         self,
         loop: ControlLoop,
         requests_per_cycle: int,
-        save_gains: Callable[[PidGains, int], None] | None = None,
+        save_gains: Callable[[PidGains, int, str, bool], None] | None = None,
     ) -> None:
         self.loop = loop
         self.requests_per_cycle = requests_per_cycle
         self._save_gains = save_gains
         self.link: Link | None = None
-        self._pending: list[tuple[Any, Command]] = []
+        self._pending: list[tuple[dict[str, Any], Command]] = []  # each request as it came, and its command
         self.bad_requests = 0
         self.lost_links = 0
         loop.on_transition = self._on_transition
@@ -93,7 +93,7 @@ class BusLink:
             self._send(self._reply(message.get("id"), False, f"bad request: {exc}", self.loop.cycle_index))
             return
         self.loop.inbox.put(command)
-        self._pending.append((message.get("id"), command))
+        self._pending.append((message, command))
 
     @staticmethod
     def _command(message: dict[str, Any]) -> Command:
@@ -106,14 +106,14 @@ class BusLink:
 
     def _answer(self, link: Link) -> None:
         still = []
-        for request_id, command in self._pending:
+        for message, command in self._pending:
             reply = command.reply
             if not reply.wait(0):
-                still.append((request_id, command))
+                still.append((message, command))
                 continue
             if reply.ok and isinstance(command, SetGains) and self._save_gains is not None:
-                self._save_gains(command.gains, reply.cycle)
-            link.send(self._reply(request_id, reply.ok, reply.detail, reply.cycle, reply.gains_revision))
+                self._save_gains(command.gains, reply.cycle, str(message.get("requester", "")), bool(message.get("reset")))
+            link.send(self._reply(message.get("id"), reply.ok, reply.detail, reply.cycle, reply.gains_revision))
         self._pending = still
 
     def _reply(self, request_id: Any, ok: bool, detail: str, cycle: int, gains_revision: int = -1) -> dict[str, Any]:
@@ -149,8 +149,8 @@ class BusLink:
 
     def close(self) -> None:
         """Answer what waits (the daemon is stopping) and say goodbye."""
-        for request_id, _ in self._pending:
-            self._send(self._reply(request_id, False, "the daemon is stopping", self.loop.cycle_index))
+        for message, _ in self._pending:
+            self._send(self._reply(message.get("id"), False, "the daemon is stopping", self.loop.cycle_index))
         self._pending = []
         self._send({"kind": "bye"})
 
@@ -198,7 +198,10 @@ class BusProcess:
         link, theirs = Link.pair()
         command = [sys.executable, "-m", "ufmd.bus_process", "--link-fd", str(theirs.fileno()),
                    "--ring-fd", str(self.ring.fd), "--ring-capacity", str(self.ring.ring.capacity)]
-        self.proc = subprocess.Popen(command, pass_fds=(theirs.fileno(), self.ring.fd), stdin=subprocess.DEVNULL)
+        # A process group of its own: Ctrl-C at the terminal signals the daemon's group, and the
+        # daemon, not this child (which may still be importing Zenoh), decides when the bus goes.
+        self.proc = subprocess.Popen(command, pass_fds=(theirs.fileno(), self.ring.fd), stdin=subprocess.DEVNULL,
+                                     process_group=0)
         theirs.close()
         self.starts += 1
         link.send({"kind": "setup", **self.setup})

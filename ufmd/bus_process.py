@@ -2,9 +2,9 @@
 by hand. It opens the Zenoh session, declares the daemon's keys, serves them (ufmd.bus) and
 exits when the daemon says goodbye or its end of the link closes (the daemon is gone).
 
-It ignores SIGINT and SIGTERM: Ctrl-C at a terminal and `systemctl stop` signal the whole
-process group, and the daemon, not this process, decides when the bus goes (after the output is
-safe, with its last replies sent).
+It runs in a process group of its own, which Ctrl-C at a terminal does not reach, and it ignores
+SIGINT and SIGTERM (`systemctl stop` signals every process of the unit): the daemon, not this
+process, decides when the bus goes (after the output is safe, with its last replies sent).
 """
 
 from __future__ import annotations
@@ -20,8 +20,9 @@ from pathlib import Path
 import zenoh
 
 from ufmd import config as config_mod
-from ufmd.bus import Bus, session_config
+from ufmd.bus import Bus, session_config, zenoh_error_text
 from ufmd.link import Link, LinkClosed
+from ufmd.pid import PidGains
 from ufmd.predict import PredictionWorker, TripPredictor
 from ufmd.store import IoWorker, StateStore
 from ufmd.telemetry import attach
@@ -60,11 +61,13 @@ def serve(link: Link, setup: dict, ring) -> int:
     try:
         session = zenoh.open(session_config("peer", listen=bus_config.listen, config_file=bus_config.zenoh_config))
     except Exception as exc:  # zenoh raises one exception type for every reason
-        link.send({"kind": "failed", "reason": f"{config.source}: [bus] cannot open the Zenoh session ({where}): {exc}"})
+        link.send({"kind": "failed", "reason": _session_failure(config.source, where, zenoh_error_text(exc))})
         return 1
     audit = IoWorker(StateStore(Path(setup["state_dir"]))) if setup["state_dir"] else None
     predictions = PredictionWorker(TripPredictor(config)) if setup["predict"] else None
-    bus = Bus(bus_config, session, link, ring, config.gain_bounds, setup["status"], audit, predictions)
+    configured = PidGains(**setup["configured_gains"]) if "configured_gains" in setup else None
+    bus = Bus(bus_config, session, link, ring, config.gain_bounds, setup["status"], audit, predictions,
+              configured, setup.get("gains_origin", ""))
     if predictions is not None:
         predictions.on_done = bus.wake
     try:
@@ -86,6 +89,14 @@ def serve(link: Link, setup: dict, ring) -> int:
             if worker is not None:
                 worker.close()
     return 0
+
+
+def _session_failure(source: str, where: str, reason: str) -> str:
+    if "Address already in use" in reason:
+        setting = "" if source == "<defaults>" else f" ([bus] listen in {source})"
+        return (f"{where} is already in use (another ufmd?): stop that daemon, or listen elsewhere with "
+                f"--listen tcp/127.0.0.1:PORT{setting}")
+    return f"{source}: [bus] cannot open the Zenoh session ({where}): {reason}"
 
 
 def close_session(session: zenoh.Session, timeout_s: float = 5.0) -> None:

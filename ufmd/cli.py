@@ -1,30 +1,53 @@
-"""`ufmd ...`: the command line. Each sub-command parses its options and hands over.
+# PYTHON_ARGCOMPLETE_OK
+"""`ufmd ...`: the operator's command line. Each sub-command parses its options and hands over.
 
-`run`, `check-config` and `model` live here; every other sub-command lives in a module of its
-own that is imported only when that sub-command is chosen (as git dispatches to its commands),
-so that the daemon and the client commands never load the offline tools (numba, matplotlib,
-scipy.signal and scipy.stats) nor each other's machinery.
+`run`, `check-config`, `model` and `completion` live here; every other sub-command lives in a
+module of its own that is imported only when that sub-command is chosen (as git dispatches to
+its commands), so that the daemon and the client commands never load the offline tools (numba,
+matplotlib, scipy.signal and scipy.stats) nor each other's machinery. This module itself imports
+nothing but the standard library at load time, so that Ctrl-C or SIGTERM at any moment of the
+start-up lands in `main`, which turns every ending into one line and an exit status.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import logging
+import difflib
+import importlib
+import os
+import re
+import signal
 import sys
-import warnings
+import traceback
+from dataclasses import dataclass
 from pathlib import Path
 
-import importlib
-from dataclasses import dataclass
+from ufmd import __version__
 
-from ufmd import config as config_mod
-from ufmd.arx import ModelError, load_model
-from ufmd.config import Config, ConfigError
-from ufmd.hal import HalError
-from ufmd.pid import PidGains
+EXIT_OK = 0
+EXIT_FAILED = 1  # refused, rejected, faulted, or an unexpected error
+EXIT_USAGE = 2  # a bad option, file or value
+EXIT_INTERRUPTED = 128 + signal.SIGINT  # as a shell reports a command Ctrl-C ended
+EXIT_TERMINATED = 128 + signal.SIGTERM
 
-EXIT_USAGE = 2
+DESCRIPTION = """\
+ufmd runs the PID control loop of the underwater flexible manipulator rig, or of
+its simulated twin, and talks to it from other terminals: its status, its gains,
+arm, start and stop. It also identifies ARX models from recorded runs and tunes
+PID gains on them."""
+
+EPILOG = """\
+first steps (from the repository, with the simulated rig):
+  ufmd run --sim --state-dir .ufmd/state   start the daemon (state kept there)
+  ufmd status                              in another terminal: what it does
+  ufmd cmd arm; ufmd cmd start             move the simulated arm
+  ufmd gains reset                         back to the configured gains
+  ufmd cmd stop                            output safe, then the daemon ends
+
+exit status: 0 done, 1 refused or faulted, 2 bad option or input, 3 no answer
+from the daemon, 130 interrupted (Ctrl-C), 143 terminated (SIGTERM).
+shell completion: eval "$(ufmd completion bash)" (or zsh) in your shell's rc.
+--debug shows the traceback of an unexpected error."""
 
 
 @dataclass(frozen=True)
@@ -35,36 +58,124 @@ class Subcommand:
 
 #: The sub-commands of other modules: the one line `ufmd --help` shows for each, and where it lives.
 SUBCOMMANDS: dict[str, Subcommand] = {
-    "gains": Subcommand("ufmd.client_commands", "get or set the active PID gains"),
+    "gains": Subcommand("ufmd.client_commands", "get, set or reset the active PID gains"),
     "status": Subcommand("ufmd.client_commands", "the daemon's state and statistics"),
-    "cmd": Subcommand("ufmd.client_commands", "send a command to the daemon (arm, start, reset, ...)"),
+    "cmd": Subcommand("ufmd.client_commands", "send a command to the daemon (arm, start, stop, ...)"),
     "watch": Subcommand("ufmd.client_commands", "a live view of the telemetry"),
-    "identify": Subcommand(
-        "ufmd.ident.command", "identify ARX models (orders 2-10) by least squares, Cuckoo Search and Flower Pollination"
-    ),
-    "tune": Subcommand("ufmd.tune.command", "tune PID gains on an ARX model (FPA or CSA) against heuristic gains"),
-    "sim-device": Subcommand("hal_sim.device_command", "run an emulated DAQ board standalone (serial pty or CAN node)"),
+    "identify": Subcommand("ufmd.ident.command", "identify ARX models of a recorded run (LS, CSA, FPA)"),
+    "tune": Subcommand("ufmd.tune.command", "tune PID gains on an ARX model (FPA or CSA)"),
+    "sim-device": Subcommand("hal_sim.device_command", "run an emulated DAQ board (serial pty or CAN)"),
 }
+
+#: Errors whose text is already the sentence for the operator, by the module that defines them
+#: and the word that introduces them. A module that is not loaded cannot have raised its error,
+#: so none is imported to recognise one.
+USER_ERRORS = (
+    ("ufmd.typed", "ConfigError", "error"),
+    ("ufmd.arx", "ModelError", "error"),
+    ("ufmd.ident.data", "DataError", "error"),
+    ("ufmd.output_folder", "OutputError", "error"),
+    ("ufmd.hal", "HalError", "hardware error"),
+)
+
+
+class Terminated(BaseException):
+    """SIGTERM before the command set its own handler (as KeyboardInterrupt is for SIGINT)."""
+
+
+class Parser(argparse.ArgumentParser):
+    """Every parser of the tree: `--version` and `--debug` everywhere, errors in one line."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        if self.add_help:  # a parser that only lends options (parents=) has no help of its own
+            self.add_argument("--version", action="version", version=f"ufmd {__version__}")
+            self.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {_with_suggestion(message)}; see {self.prog} --help\n")
+
+
+def _with_suggestion(message: str) -> str:
+    """argparse's "invalid choice: 'x' (choose from ...)" with the closest choice named."""
+    match = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)", message)
+    if not match:
+        return message
+    choices = re.findall(r"'([^']*)'", match.group(2))
+    close = difflib.get_close_matches(match.group(1), choices, n=1)
+    hint = f"did you mean '{close[0]}'?" if close else f"expected one of {', '.join(choices)}"
+    return f"{message[:match.start()]}unknown '{match.group(1)}'; {hint}"
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    parser = _parser(_chosen(argv))
-    args = parser.parse_args(argv)
+    debug = "--debug" in argv
+    previous = _on_sigterm(_terminate)
+    try:
+        return _main(argv)
+    except KeyboardInterrupt as exc:
+        return _ended(exc, "interrupted (Ctrl-C)", EXIT_INTERRUPTED, debug)
+    except Terminated as exc:
+        return _ended(exc, "terminated (SIGTERM)", EXIT_TERMINATED, debug)
+    except Exception as exc:  # the one place that turns any error into one line
+        return _failed(exc, debug)
+    finally:
+        _on_sigterm(previous)
+
+
+def _main(argv: list[str]) -> int:
+    if "_ARGCOMPLETE" in os.environ:  # the shell asks for completions: answer and exit
+        _complete()
+    args = _parser(_chosen(argv)).parse_args(argv)
+    import logging
+    import warnings
+
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     warnings.simplefilter("default")
     warnings.showwarning = _log_warning
+    return args.handler(args)
+
+
+def _on_sigterm(handler):
+    """Set SIGTERM's handler and return the previous one (a no-op outside the main thread)."""
     try:
-        return args.handler(args)
-    except (ConfigError, ModelError) as exc:
-        print(f"ufmd: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except HalError as exc:
-        print(f"ufmd: hardware error: {exc}", file=sys.stderr)
-        return 1
+        return signal.signal(signal.SIGTERM, handler)
+    except (ValueError, TypeError):  # not the main thread, or no previous Python-level handler
+        return handler
+
+
+def _terminate(signum: int, frame: object) -> None:
+    raise Terminated()
+
+
+def _ended(exc: BaseException, what: str, code: int, debug: bool) -> int:
+    if debug:
+        traceback.print_exc()
+    detail = f": {exc}" if str(exc) else ""
+    off_the_line = "\n" if sys.stderr.isatty() else ""  # of the ^C the terminal echoed, or a progress bar
+    print(f"{off_the_line}ufmd: {what}{detail}", file=sys.stderr)
+    return code
+
+
+def _failed(exc: Exception, debug: bool) -> int:
+    if debug:
+        traceback.print_exc()
+    for module, name, label in USER_ERRORS:
+        cls = getattr(sys.modules.get(module), name, None)
+        if cls is not None and isinstance(exc, cls):
+            print(f"ufmd: {label}: {exc}", file=sys.stderr)
+            return EXIT_FAILED if label == "hardware error" else EXIT_USAGE
+    if isinstance(exc, OSError) and exc.filename:
+        print(f"ufmd: error: {exc.filename}: {exc.strerror}", file=sys.stderr)
+        return EXIT_FAILED
+    hint = "" if debug else " (a bug: run it again with --debug and report the traceback)"
+    print(f"ufmd: internal error: {type(exc).__name__}: {exc}{hint}", file=sys.stderr)
+    return EXIT_FAILED
 
 
 def _log_warning(message: Warning | str, category: type[Warning], *_: object, **__: object) -> None:
+    import logging
+
     logging.getLogger("ufmd").warning("%s", message)
 
 
@@ -73,25 +184,37 @@ def _chosen(argv: list[str]) -> str | None:
     return next((word for word in argv if not word.startswith("-")), None)
 
 
+def _complete() -> None:
+    """Answer the shell's completion request (argcomplete reads COMP_LINE and exits), with the
+    full parser of the sub-command being typed."""
+    import argcomplete
+
+    line = os.environ.get("COMP_LINE", "")
+    words = line[:int(os.environ.get("COMP_POINT", len(line)))].split()[1:]
+    argcomplete.autocomplete(_parser(_chosen(words[:-1] if words and not line.endswith(" ") else words)))
+
+
 def _parser(chosen: str | None = None) -> argparse.ArgumentParser:
     """The parser, with the full parsers of `chosen`'s module and one-line entries for the rest."""
-    parser = argparse.ArgumentParser(
-        prog="ufmd", description="ufmd: the control daemon of the underwater flexible manipulator rig, "
-        "its clients, and the identification and tuning tools."
-    )
+    parser = Parser(prog="ufmd", description=DESCRIPTION, epilog=EPILOG,
+                    formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    run = sub.add_parser("run", help="run the control daemon")
+    run = sub.add_parser("run", help="run the control daemon", description=(
+        "Run the control daemon: the loop, its safety supervisor and its Zenoh interface. It comes "
+        "up IDLE: `ufmd cmd arm` and `ufmd cmd start` move the arm. Ctrl-C, SIGTERM or `ufmd cmd "
+        "stop` end it with the output safe. Real-time runs keep their gains, audit log and run "
+        "record in the state directory ([daemon] state_dir, /var/lib/ufmd by default)."))
     run.add_argument("--config", type=Path, help="TOML configuration file (default: built-in defaults)")
     run.add_argument("--sim", action="store_true", help="use the simulated rig whatever the configuration says")
     run.add_argument("--duration", type=_positive_float, metavar="S", help="stop after S seconds (of loop time)")
     run.add_argument("--virtual-time", action="store_true", help="run as fast as possible in simulated time")
     run.add_argument("--listen", action="append", metavar="ENDPOINT", help="Zenoh endpoint to listen on (repeatable)")
     run.add_argument("--no-bus", action="store_true", help="run without the Zenoh interface")
-    run.add_argument("--state-dir", help="where the active gains and the audit log are kept")
+    run.add_argument("--state-dir", metavar="DIR", help="where the gains, the audit log and the run record are kept")
     run.add_argument("--autostart", action="store_true",
-                     help="arm and start the reference once up, as [daemon] autostart (only after a clean end of the last run)")
-    run.add_argument("--record", type=Path, metavar="FILE", help="record every cycle of the run to FILE (CSV, written at the end)")
+                     help="arm and start once up, as [daemon] autostart (only after a clean end of the last run)")
+    run.add_argument("--record", type=Path, metavar="FILE", help="record every cycle to FILE (CSV, written at the end)")
     run.add_argument("--gains", type=Path, metavar="FILE", help="start with the [gains] of FILE (e.g. from ufmd tune)")
     run.add_argument("--kp", type=float, help="override the configured proportional gain")
     run.add_argument("--ki", type=float, help="override the configured integral gain")
@@ -106,6 +229,12 @@ def _parser(chosen: str | None = None) -> argparse.ArgumentParser:
     model.add_argument("model", help="preset (paper-fpa2) or path to a model TOML file")
     model.set_defaults(handler=_cmd_model)
 
+    completion = sub.add_parser("completion", help="print the shell code of tab completion",
+                                description='Tab completion of ufmd\'s commands and options: add '
+                                '`eval "$(ufmd completion bash)"` to ~/.bashrc (or zsh, ~/.zshrc).')
+    completion.add_argument("shell", choices=("bash", "zsh"))
+    completion.set_defaults(handler=_cmd_completion)
+
     if chosen in SUBCOMMANDS:
         importlib.import_module(SUBCOMMANDS[chosen].module).register(sub)
     for name, entry in SUBCOMMANDS.items():
@@ -115,23 +244,26 @@ def _parser(chosen: str | None = None) -> argparse.ArgumentParser:
 
 
 def _positive_float(text: str) -> float:
-    value = float(text)
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
     if not value > 0:
-        raise argparse.ArgumentTypeError(f"{text}: expected a number > 0")
+        raise argparse.ArgumentTypeError(f"'{text}': expected a number > 0")
     return value
 
 
-def _load_config(path: Path | None) -> Config:
-    return config_mod.load(path) if path else Config()
-
-
 def _cmd_run(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from ufmd import config as config_mod
+    from ufmd.config import Config, ConfigError
     from ufmd.daemon import RunOptions, run
+    from ufmd.pid import PidGains
 
     if args.virtual_time and args.duration is None:
-        print("ufmd: error: --virtual-time needs --duration", file=sys.stderr)
-        return EXIT_USAGE
-    config = _load_config(args.config)
+        raise ConfigError("--virtual-time needs --duration S, how long to simulate (e.g. --duration 21)")
+    config = config_mod.load(args.config) if args.config else Config()
     if args.sim:
         config = dataclasses.replace(config, hal=dataclasses.replace(config.hal, backend="sim"))
     if args.listen or args.no_bus:
@@ -140,32 +272,43 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.state_dir is not None:
         config = dataclasses.replace(config, daemon=dataclasses.replace(config.daemon, state_dir=args.state_dir))
     overrides = dataclasses.asdict(config_mod.load_gains_file(args.gains)) if args.gains else {}
-    overrides.update({k: getattr(args, k) for k in ("kp", "ki", "kd") if getattr(args, k) is not None})
+    given = [f"--{k}" for k in ("kp", "ki", "kd") if getattr(args, k) is not None]
+    overrides.update({k[2:]: getattr(args, k[2:]) for k in given})
+    gains_from = ", ".join(([f"--gains {args.gains}"] if args.gains else []) + given)
     if overrides:
         try:
             gains = PidGains(**{**dataclasses.asdict(config.gains), **overrides})
         except ValueError as exc:
-            print(f"ufmd: error: {exc}", file=sys.stderr)
-            return EXIT_USAGE
+            raise ConfigError(f"{gains_from}: {exc}") from None
         problem = config.gain_bounds.violation(gains)
         if problem:
-            print(f"ufmd: error: {problem} of [gain_bounds]", file=sys.stderr)
-            return EXIT_USAGE
+            raise ConfigError(f"{gains_from}: {problem} of [gain_bounds] ({config.source})")
         config = dataclasses.replace(config, gains=gains)
-    options = RunOptions(duration_s=args.duration, virtual_time=args.virtual_time, persisted_gains=not overrides,
+    options = RunOptions(duration_s=args.duration, virtual_time=args.virtual_time, gains_from=gains_from,
                          record_path=args.record, autostart=args.autostart)
     return run(config, options)
 
 
 def _cmd_check_config(args: argparse.Namespace) -> int:
+    from ufmd import config as config_mod
+
     config = config_mod.load(args.file)
     print(f"{args.file}: ok (backend {config.hal.backend}, period {config.loop.period_s:g} s)")
-    return 0
+    return EXIT_OK
 
 
 def _cmd_model(args: argparse.Namespace) -> int:
+    from ufmd.arx import load_model
+
     model = load_model(args.model)
     print(model.to_toml(), end="")
     print(f"# poles: {', '.join(f'{p:.6g}' for p in model.poles())}")
     print(f"# {model.stability_text()}")
-    return 0
+    return EXIT_OK
+
+
+def _cmd_completion(args: argparse.Namespace) -> int:
+    import argcomplete
+
+    print(argcomplete.shellcode(["ufmd"], shell=args.shell), end="")
+    return EXIT_OK

@@ -13,7 +13,7 @@ from typing import Any
 import zenoh
 
 from ufmd import messages
-from ufmd.bus import session_config
+from ufmd.bus import session_config, zenoh_error_text
 from ufmd.bus_config import DEFAULT_ENDPOINT, Keys
 from ufmd.pid import PidGains
 
@@ -24,6 +24,13 @@ class ClientError(RuntimeError):
 
 def default_requester() -> str:
     return f"{getpass.getuser()}@{socket.gethostname()}"
+
+
+def _connect_failure(connect: tuple[str, ...], reason: str) -> str:
+    where = ", ".join(connect)
+    if reason.startswith("Unable to connect"):
+        return f"no daemon answers at {where}: start one (ufmd run), or name its endpoint with --connect"
+    return f"cannot connect to {where}: {reason}"
 
 
 class Client:
@@ -39,8 +46,10 @@ class Client:
         self.endpoints = connect
         try:
             self.session = zenoh.open(session_config("client", connect=connect, config_file=zenoh_config))
+        except ValueError as exc:  # the configuration file
+            raise ClientError(str(exc)) from None
         except Exception as exc:  # zenoh.ZError for every reason: refused, TLS, bad config
-            raise ClientError(f"cannot connect to {', '.join(connect)}: {str(exc).split('  at ')[0]}") from None
+            raise ClientError(_connect_failure(connect, zenoh_error_text(exc))) from None
 
     def __enter__(self) -> Client:
         return self
@@ -59,7 +68,8 @@ class Client:
                 raise ClientError(f"{key}: error reply: {reply.err.payload.to_bytes()!r}")
             message, _ = messages.decode(reply.ok.payload.to_bytes(), max_bytes=1 << 24)
             return message
-        raise ClientError(f"{key}: no reply within {self.timeout_s:g} s from {', '.join(self.endpoints)}")
+        raise ClientError(f"{key}: no reply within {self.timeout_s:g} s from {', '.join(self.endpoints)} (another "
+                          "rig id? --rig names it; a busy daemon? --timeout waits longer)")
 
     def gains(self) -> dict[str, Any]:
         return self.ask(self.keys.gains)
@@ -68,6 +78,10 @@ class Client:
         request = {"v": messages.SCHEMA_VERSION, **messages.gains_map(gains),
                    "requester": requester or default_requester()}
         return self.ask(self.keys.gains_set, messages.encode(request, "msgpack"))
+
+    def reset_gains(self, requester: str | None = None) -> dict[str, Any]:
+        request = {"v": messages.SCHEMA_VERSION, "requester": requester or default_requester()}
+        return self.ask(self.keys.gains_reset, messages.encode(request, "msgpack"))
 
     def status(self) -> dict[str, Any]:
         return self.ask(self.keys.status)

@@ -6,52 +6,101 @@ import argparse
 import json
 import sys
 import time
-import tomllib
 from pathlib import Path
 from typing import Any
 
-from ufmd.bus_config import DEFAULT_ENDPOINT
+from ufmd.bus_config import DEFAULT_ENDPOINT, endpoint
 from ufmd.client import Client, ClientError
+from ufmd.columns import fit, width_of
+from ufmd.config import ConfigError, toml_tables
 from ufmd.messages import COMMANDS, REFERENCE_FIELDS
 from ufmd.pid import PidGains
+from ufmd.reference import ReferenceConfig
+from ufmd.textfile import read_text
 
 EXIT_REJECTED = 1
+EXIT_USAGE = 2
 EXIT_NO_ANSWER = 3
+
+COMMANDS_HELP = """\
+commands:
+  arm        IDLE -> ARMED: the controller reset, the output still safe
+  start      ARMED -> RUNNING: the reference starts from its time zero
+  disarm     ARMED or RUNNING -> IDLE, the output safe
+  stop       the output safe, then the daemon ends (exit 0, or 1 in FAULT)
+  reset      FAULT -> IDLE, once the fault's cause is gone
+  reference  a new reference (--kind and its parameters), from its time zero
+
+reference kinds: bang-bang, step (--amplitude-rad, --start-s), square
+(--amplitude-rad, --start-s, --period-s, --offset-rad), sine (--amplitude-rad,
+--frequency-hz, --offset-rad), hold (--offset-rad)."""
+
+#: The unit and the kinds of each reference parameter, for `cmd --help`.
+REFERENCE_HELP = {
+    "amplitude_rad": "rad", "start_s": "s; step, square", "period_s": "s; square", "frequency_hz": "Hz; sine",
+    "offset_rad": "rad; square, sine, hold",
+}
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--connect", action="append", metavar="ENDPOINT",
+    common.add_argument("--connect", action="append", type=_endpoint, metavar="ENDPOINT",
                         help=f"the daemon's Zenoh endpoint (default {DEFAULT_ENDPOINT}; repeatable)")
     common.add_argument("--zenoh-config", default="", metavar="FILE", help="a Zenoh JSON5 file (TLS certificates)")
     common.add_argument("--rig", default="rig1", help="the rig id (key prefix ufm/<rig>)")
     common.add_argument("--prefix", default="", help="the key prefix, if not ufm/<rig>")
-    common.add_argument("--timeout", type=float, default=3.0, metavar="S", help="how long to wait for an answer")
+    common.add_argument("--timeout", type=_seconds, default=3.0, metavar="S", help="how long to wait for an answer")
     common.add_argument("--json", action="store_true", help="print the daemon's answer as JSON")
 
-    gains = sub.add_parser("gains")
-    gains_sub = gains.add_subparsers(dest="gains_command", required=True)
-    gains_sub.add_parser("get", parents=[common], help="the active gains").set_defaults(handler=_gains_get)
+    gains = sub.add_parser("gains", description=(
+        "The daemon's active PID gains. Accepted gains apply at once and are kept in the state "
+        "directory for the next start; `reset` goes back to the configured ones."))
+    gains_sub = gains.add_subparsers(dest="gains_command", required=True, metavar="get|set|reset")
+    gains_sub.add_parser("get", parents=[common], help="the active gains and where they came from").set_defaults(
+        handler=_gains_get)
     set_parser = gains_sub.add_parser("set", parents=[common], help="ask the daemon to use new gains")
     set_parser.add_argument("--kp", type=float)
     set_parser.add_argument("--ki", type=float)
     set_parser.add_argument("--kd", type=float)
-    set_parser.add_argument("--from", dest="from_file", type=Path, help="a TOML or JSON file with kp, ki, kd")
+    set_parser.add_argument("--from", dest="from_file", type=Path, metavar="FILE",
+                            help="a TOML file with [gains] or kp, ki, kd (gains.toml of ufmd tune), or JSON")
     set_parser.set_defaults(handler=_gains_set)
+    gains_sub.add_parser("reset", parents=[common], help="back to the configured gains (validated and audited "
+                         "as a set; the next start uses them too)").set_defaults(handler=_gains_reset)
 
     sub.add_parser("status", parents=[common]).set_defaults(handler=_status)
 
-    cmd = sub.add_parser("cmd", parents=[common], description="Commands: " + ", ".join(COMMANDS) + ".")
-    cmd.add_argument("name", choices=COMMANDS)
-    for name in sorted(REFERENCE_FIELDS):
-        cmd.add_argument(f"--{name.replace('_', '-')}", dest=name, type=str if name == "kind" else float,
-                         help="for 'reference'")
+    cmd = sub.add_parser("cmd", parents=[common], usage="ufmd cmd COMMAND [options]", epilog=COMMANDS_HELP,
+                         formatter_class=argparse.RawDescriptionHelpFormatter,
+                         description="Send a command to the daemon; it answers with what it did.")
+    cmd.add_argument("name", choices=COMMANDS, metavar="COMMAND", help=", ".join(COMMANDS))
+    cmd.add_argument("--kind", choices=ReferenceConfig.KINDS, help="for reference: the waveform")
+    for name in sorted(REFERENCE_FIELDS - {"kind"}):
+        cmd.add_argument(f"--{name.replace('_', '-')}", dest=name, type=float, metavar="X",
+                         help=f"for reference ({REFERENCE_HELP[name]})")
     cmd.set_defaults(handler=_cmd)
 
     watch = sub.add_parser("watch", parents=[common])
-    watch.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
-    watch.add_argument("--interval", type=float, default=0.5, metavar="S", help="refresh period")
+    watch.add_argument("--duration", type=_seconds, metavar="S", help="stop after S seconds")
+    watch.add_argument("--interval", type=_seconds, default=0.5, metavar="S", help="refresh period")
     watch.set_defaults(handler=_watch)
+
+
+def _endpoint(text: str) -> str:
+    try:
+        return endpoint(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"'{text}': expected a number of seconds > 0")
+    return value
 
 
 def _client(args: argparse.Namespace) -> Client:
@@ -83,37 +132,79 @@ def _gains_get(args: argparse.Namespace) -> int:
     code, answer = _answer(args, lambda c: c.gains())
     if answer and not args.json:
         print(f"{_gains_text(answer['gains'])} (revision {answer['revision']}, since cycle {answer['cycle']})")
+        if "origin" in answer:
+            print(f"  {answer['origin']}")
+            if answer["configured"] != answer["gains"]:
+                print(f"  configured: {_gains_text(answer['configured'])} (ufmd gains reset returns to them)")
     return code
 
 
 def _gains_from_args(args: argparse.Namespace) -> PidGains:
     values: dict[str, Any] = {}
     if args.from_file:
-        text = args.from_file.read_text()
-        data = json.loads(text) if text.lstrip().startswith("{") else tomllib.loads(text)
-        data = data.get("gains", data)
-        values = {k: data[k] for k in ("kp", "ki", "kd") if k in data}
+        values = _gains_in_file(args.from_file)
     for key in ("kp", "ki", "kd"):
         if getattr(args, key) is not None:
             values[key] = getattr(args, key)
     missing = [k for k in ("kp", "ki", "kd") if k not in values]
     if missing:
-        raise ValueError(f"give all three gains: missing {', '.join(missing)}")
-    return PidGains(**values)
+        raise ConfigError(f"give all three gains: missing {', '.join(missing)} (--kp, --ki, --kd, or --from FILE)")
+    try:
+        return PidGains(**values)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def _gains_in_file(path: Path) -> dict[str, Any]:
+    """kp, ki and kd of a TOML file (its [gains] table, or at the top) or of a JSON object."""
+    text = read_text(path, ConfigError)
+    if text.lstrip().startswith("{"):
+        try:
+            data = json.loads(text)
+        except ValueError as exc:
+            raise ConfigError(f"{path}: not valid JSON: {exc}") from None
+    else:
+        try:
+            data = toml_tables(text, str(path))
+        except ConfigError as exc:
+            raise ConfigError(f"{exc} (--from expects TOML with kp, ki, kd, e.g. gains.toml of ufmd tune)") from None
+    data = data.get("gains", data) if isinstance(data, dict) else {}
+    values = {k: data[k] for k in ("kp", "ki", "kd") if k in data} if isinstance(data, dict) else {}
+    if not values:
+        raise ConfigError(f"{path}: no kp, ki or kd in it (expected a [gains] table or kp = ... lines)")
+    return values
 
 
 def _gains_set(args: argparse.Namespace) -> int:
     try:
         gains = _gains_from_args(args)
-    except (ValueError, OSError, tomllib.TOMLDecodeError) as exc:
+    except ConfigError as exc:
         print(f"ufmd: error: {exc}", file=sys.stderr)
-        return 2
-    code, answer = _answer(args, lambda c: c.set_gains(gains))
+        return EXIT_USAGE
+    return _gains_reply(args, *_answer(args, lambda c: c.set_gains(gains)))
+
+
+def _gains_reset(args: argparse.Namespace) -> int:
+    return _gains_reply(args, *_answer(args, lambda c: c.reset_gains()))
+
+
+def _gains_reply(args: argparse.Namespace, code: int, answer: dict[str, Any] | None) -> int:
+    """What a set or reset did, and what the next start will use."""
     if answer and not args.json:
-        if answer["ok"]:
-            print(f"accepted: {_gains_text(answer['gains'])} from cycle {answer['cycle']} (revision {answer['revision']})")
-        else:
+        if not answer["ok"]:
             print(f"rejected: {answer['reason']}", file=sys.stderr)
+            return code
+        what = "reset to the configured gains" if answer.get("reset") else "accepted"
+        print(f"{what}: {_gains_text(answer['gains'])} from cycle {answer['cycle']} (revision {answer['revision']})")
+        saved_to = answer.get("saved_to", "")
+        if answer.get("reset"):
+            print("  the next start uses the configured gains" + (f" ({saved_to} removed)" if saved_to else ""))
+        elif saved_to:
+            print(f"  kept in {saved_to} for the next start (ufmd gains reset forgets them)")
+        else:
+            print("  not kept: the daemon has no state directory; the next start uses the configured gains")
+        if answer.get("warning"):
+            print(f"  warning: {answer['warning']}", file=sys.stderr)
     return code
 
 
@@ -121,14 +212,17 @@ def _status(args: argparse.Namespace) -> int:
     code, answer = _answer(args, lambda c: c.status())
     if answer and not args.json:
         loop = answer["loop"]
-        print(f"rig {answer['rig']}: {answer['state']}" + (f" ({answer['fault']})" if answer["fault"] else ""))
-        print(f"  gains {_gains_text(answer['gains'])} (revision {answer['gains_revision']}), reference {answer['reference']}")
-        print(f"  cycle {answer['cycle']} at {answer['period_s'] * 1e3:g} ms; {loop['overruns']} overruns, "
-              f"{loop['missed_periods']} missed; over the last second wake p99 {_us(loop.get('wake_p99_us'))}, "
-              f"compute p99 {_us(loop.get('compute_p99_us'))}")
         bus = answer["bus"]
-        print(f"  telemetry {bus['telemetry_batches']} batches, {bus['telemetry_lost']} samples lost; "
-              f"gains {bus['gains_accepted']} accepted / {bus['gains_rejected']} rejected")
+        print(f"rig {answer['rig']}: {answer['state']}" + (f" ({answer['fault']})" if answer["fault"] else ""))
+        print(f"  gains {_gains_text(answer['gains'])} (revision {answer['gains_revision']}), "
+              f"{answer.get('gains_origin', '')}")
+        print(f"  reference {answer['reference']}, cycle {answer['cycle']} at {answer['period_s'] * 1e3:g} ms")
+        print(f"  {loop['overruns']} overruns, {loop['missed_periods']} missed periods, {loop['misses']} cycles "
+              "without a sample")
+        print(f"  last second: wake p99 {_us(loop.get('wake_p99_us'))}, compute p99 {_us(loop.get('compute_p99_us'))}")
+        print(f"  telemetry {bus['telemetry_batches']} batches, {bus['telemetry_lost']} samples lost")
+        print(f"  requests: gains {bus['gains_accepted']} accepted, {bus['gains_rejected']} rejected; "
+              f"commands {bus['commands_accepted']} / {bus['commands_rejected']}")
     return code
 
 
@@ -141,8 +235,11 @@ def _cmd(args: argparse.Namespace) -> int:
     code, answer = _answer(args, lambda c: c.command(args.name, arguments))
     if answer and not args.json:
         text = answer.get("detail") or answer.get("reason", "")
-        print(f"{'ok' if answer['ok'] else 'refused'}: {text} (state {answer.get('state', '?')})",
-              file=sys.stdout if answer["ok"] else sys.stderr)
+        state = answer.get("state", "?")
+        where = "" if state in text else f" (state {state})"
+        if args.name == "stop" and answer["ok"]:
+            where += "; the daemon ends"
+        print(f"{'ok' if answer['ok'] else 'refused'}: {text}{where}", file=sys.stdout if answer["ok"] else sys.stderr)
     return code
 
 
@@ -167,6 +264,8 @@ STATE_NAMES = ("IDLE", "ARMED", "RUNNING", "FAULT", "STOPPED")
 
 
 def _watch(args: argparse.Namespace) -> int:
+    """Redrawn in place on a terminal (as wide as it is at each redraw), a line each otherwise.
+    Ctrl-C ends it as any command (exit 130)."""
     try:
         client = _client(args)
     except ClientError as exc:
@@ -175,10 +274,10 @@ def _watch(args: argparse.Namespace) -> int:
     state = _WatchState()
     tty = sys.stdout.isatty()
     started = time.monotonic()
-    with client:
-        subscriber = client.subscribe_telemetry()
-        shown_at, shown_samples = started, 0
-        try:
+    try:
+        with client:
+            subscriber = client.subscribe_telemetry()
+            shown_at, shown_samples = started, 0
             while args.duration is None or time.monotonic() - started < args.duration:
                 sample = subscriber.try_recv()
                 if sample is None:
@@ -188,23 +287,26 @@ def _watch(args: argparse.Namespace) -> int:
                 now = time.monotonic()
                 if now - shown_at >= args.interval:
                     rate = (state.samples - shown_samples) / (now - shown_at)
-                    print(_watch_line(state, rate), end="\r" if tty else "\n", flush=True)
+                    width = width_of(sys.stdout)
+                    line = _watch_line(state, rate, width)
+                    print(f"\r{line:<{(width or 1) - 1}}" if tty else line, end="" if tty else "\n", flush=True)
                     shown_at, shown_samples = now, state.samples
-        except KeyboardInterrupt:
-            pass
-    if tty:
-        print()
+    finally:
+        if tty:
+            print()
     return 0 if state.samples else EXIT_NO_ANSWER
 
 
-def _watch_line(state: _WatchState, rate_hz: float) -> str:
+def _watch_line(state: _WatchState, rate_hz: float, width: int | None = None) -> str:
     b = state.last
     if not b:
         return "waiting for telemetry..."
     def last(key: str) -> str:
         value = b[key][-1]
-        return "   -   " if value is None else f"{value:+.4f}"
+        return "-" if value is None else f"{value:+.4f}"
     s = STATE_NAMES[b["state"][-1]] if 0 <= b["state"][-1] < len(STATE_NAMES) else str(b["state"][-1])
-    return (f"t={b['t'][-1]:9.2f} s {s:<8} r={last('r')} y={last('y')} rad u={last('u')} V "
-            f"accel={last('accel')} m/s^2 | {rate_hz:7.1f} samples/s, {state.samples} received, "
-            f"{state.lost} lost | {_gains_text(b['gains'])}")
+    return fit([
+        (0, f"t={b['t'][-1]:8.2f} s"), (0, f"{s:<7}"), (0, f"r={last('r'):>7}"), (0, f"y={last('y'):>7} rad"),
+        (0, f"u={last('u'):>7} V"), (4, f"accel={last('accel'):>8} m/s^2"), (1, f"| {rate_hz:5.1f}/s"),
+        (3, f"{state.samples} received"), (1, f"{state.lost} lost"), (2, f"| {_gains_text(b['gains'])}"),
+    ], width)

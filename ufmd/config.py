@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, Literal, Mapping
 
 from ufmd.bus_config import BusConfig
+from ufmd.textfile import read_text
 from ufmd.typed import ConfigError, build
 
 from ufmd.pid import PAPER_FPA_GAINS, GainBounds, PidConfig, PidGains
@@ -77,11 +78,14 @@ _SECTIONS = ("daemon", "loop", "hal", "gains", "gain_bounds", "pid", "safety", "
 
 
 def parse(text: str, source: str) -> Config:
+    return from_data(toml_tables(text, source), source)
+
+
+def toml_tables(text: str, source: str) -> dict[str, Any]:
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
-    return from_data(data, source)
 
 
 def from_data(data: Mapping[str, Any], source: str) -> Config:
@@ -117,22 +121,13 @@ def to_data(config: Config) -> dict[str, Any]:
 
 def load(path: str | Path) -> Config:
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
-    return parse(text, str(path))
+    return parse(read_text(path, ConfigError), str(path))
 
 
 def load_gains_file(path: str | Path) -> PidGains:
     """The [gains] table of a file (a gains file from `ufmd tune`, or a whole configuration)."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    data = toml_tables(read_text(path, ConfigError), str(path))
     if "gains" not in data:
         raise ConfigError(f"{path}: no [gains] table")
     return build(PidGains, data["gains"], f"{path}: [gains]")

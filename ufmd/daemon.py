@@ -28,6 +28,7 @@ import numpy as np
 from ufmd import config as config_mod
 from ufmd import metrics
 from ufmd.bus_link import BusLink, BusProcess, loop_status
+from ufmd.columns import fit, signed, width_of, wrap
 from ufmd.config import Config, ConfigError, backend_config
 from ufmd.hal import STATUS_DEVICE_SAFE, Hal, HalError, backend_class
 from ufmd.inbox import Inbox
@@ -53,7 +54,7 @@ NOT_RECORDED = LastEnd(False, "no state directory ([daemon] state_dir), so nothi
 class RunOptions:
     duration_s: float | None = None
     virtual_time: bool = False
-    persisted_gains: bool = True  # start from the state directory's gains (not when given explicitly)
+    gains_from: str = ""  # the options that gave the gains (--gains FILE, --kp...); "": configured or persisted
     record_path: Path | None = None  # the run's telemetry, as CSV
     autostart: bool = False  # arm and start at once (as [daemon] autostart, after a clean last end only)
 
@@ -95,9 +96,32 @@ def build_system(config: Config, virtual_time: bool, shared_ring: bool = False) 
     return System(config, hal, loop, VirtualClock() if virtual_time else RealClock(), shared)
 
 
+class StopRequest:
+    """The signal handlers' target: the event the loop and the start-up watch, and the signal
+    that set it first (0 while none did)."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.signum = 0
+
+    def __call__(self, signum: int, frame: object) -> None:
+        self.signum = self.signum or signum
+        self.event.set()
+
+    def ended(self, what: str) -> str:
+        """One line for a signal that ended the run before `what`: which signal, and that."""
+        return f"ufmd: {signal.Signals(self.signum).name} before {what}; nothing was run"
+
+    @property
+    def exit_status(self) -> int:
+        return 128 + self.signum
+
+
 def run(config: Config, options: RunOptions, out: TextIO = sys.stdout) -> int:
-    stop = threading.Event()
-    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    stop = StopRequest()
+    previous = {s: signal.signal(s, stop) for s in StopRequest.SIGNALS}
     try:
         if options.virtual_time:
             return _run_virtual(config, options, stop, out)
@@ -107,31 +131,39 @@ def run(config: Config, options: RunOptions, out: TextIO = sys.stdout) -> int:
             signal.signal(sig, handler)
 
 
-def _run_virtual(config: Config, options: RunOptions, stop: threading.Event, out: TextIO) -> int:
+def _run_virtual(config: Config, options: RunOptions, stop: StopRequest, out: TextIO) -> int:
     """A simulation: as fast as the code goes, started at once (no operator can arm it), ended
-    by a fault (no operator can reset it), with no bus and no state directory."""
+    by a fault (no operator can reset it), with no bus and no state directory. A signal
+    interrupts it: its recording is not written, the exit status says which signal."""
     system = build_system(config, virtual_time=True)
     loop = system.loop
     recorder = Recorder(options.record_path, loop.telemetry) if options.record_path else None
     system.hal.open()
     try:
         loop.arm_and_start()
-        _print_header(system, options, "", out)
-        loop.run(system.clock, lambda: stop.is_set() or loop.supervisor.state is State.FAULT,
+        _print_header(system, options, _StartingGains(options.gains_from or _configured(config)), None, "", out)
+        loop.run(system.clock, lambda: stop.event.is_set() or loop.supervisor.state is State.FAULT,
                  _max_cycles(config, options), in_slack=recorder.drain_when_half_full if recorder else None)
         _drain_events(loop)
         system.hal.safe()
         confirmation = confirm_safe(system.hal, loop.hal_lost)
     finally:
         system.hal.close()
+    if stop.signum:
+        if recorder is not None:
+            recorder.discard()
+        print(f"ufmd: {signal.Signals(stop.signum).name} at t = {loop.timebase.now_s:.2f} s of the simulation: "
+              f"interrupted{', nothing recorded' if recorder else ''}", file=out)
+        return stop.exit_status
     return _finish(system, recorder, confirmation, out)
 
 
-def _run_real_time(config: Config, options: RunOptions, stop: threading.Event, out: TextIO) -> int:
+def _run_real_time(config: Config, options: RunOptions, stop: StopRequest, out: TextIO) -> int:
     store = _state_store(config)
     last_end = store.last_end() if store else NOT_RECORDED
-    if store is not None and options.persisted_gains:
-        config = _with_persisted_gains(config, store)
+    starting = _starting_gains(config, store, options)
+    configured_gains = config.gains
+    config = dataclasses.replace(config, gains=starting.gains or config.gains)
     with_bus = config.bus.enabled
     system = build_system(config, virtual_time=False, shared_ring=with_bus)
     loop = system.loop
@@ -149,10 +181,13 @@ def _run_real_time(config: Config, options: RunOptions, stop: threading.Event, o
         if io is not None:
             io.start()
         if with_bus:
-            bus, link = start_bus(system, store, io, status_snapshot(system, io, last_end, 1))
+            bus, link = start_bus(system, store, io, status_snapshot(system, io, last_end, 1),
+                                  configured_gains, starting.origin)
+        if stop.event.is_set():  # a signal during the start-up: tear down what is up, run nothing
+            return _ended_in_start_up(system, stop, out)
         _start_or_stay_idle(loop, options.autostart or config.daemon.autostart, last_end)
-        _print_header(system, options, bus.where if bus else "", out)
-        control = _start_control(system, stop, _max_cycles(config, options))
+        _print_header(system, options, starting, store, bus.where if bus else "", out)
+        control = _start_control(system, stop.event, _max_cycles(config, options))
         # Every part is up: the HAL open, the bus serving, the loop running under its real-time
         # set-up: only now READY=1.
         notifier.ready(_notify_status(loop, system.rt_report))
@@ -162,7 +197,7 @@ def _run_real_time(config: Config, options: RunOptions, stop: threading.Event, o
         raise
     finally:
         # The control thread leaves first: only then is the device this thread's to make safe.
-        stop.set()
+        stop.event.set()
         if control is not None:
             control.join(CONTROL_JOIN_S)
             if control.error is not None and not error:
@@ -184,6 +219,14 @@ def _run_real_time(config: Config, options: RunOptions, stop: threading.Event, o
         if system.shared_ring is not None:
             system.shared_ring.close()
     return _finish(system, recorder, confirmation, out, error)
+
+
+def _ended_in_start_up(system: System, stop: StopRequest, out: TextIO) -> int:
+    """The output made safe (the finally of the caller does it again, with the rest)."""
+    if not system.loop.hal_lost:
+        system.hal.safe()
+    print(f"{stop.ended('the loop started')}, {confirm_safe(system.hal, system.loop.hal_lost)}", file=out, flush=True)
+    return stop.exit_status
 
 
 def _record_end(store: StateStore, fault_reason: str, error: str) -> None:
@@ -223,15 +266,30 @@ def _state_store(config: Config) -> StateStore | None:
     return store
 
 
-def _with_persisted_gains(config: Config, store: StateStore) -> Config:
-    """The gains saved by the last accepted request, if the file is usable; else the configured."""
+@dataclass(frozen=True)
+class _StartingGains:
+    origin: str  # where the gains came from: the header's words, the bus's `gains_origin`
+    gains: PidGains | None = None  # the persisted gains, used instead of the configured; None: the configured
+    kept_in: str = ""  # the file the persisted gains came from
+
+
+def _configured(config: Config) -> str:
+    return f"configured ({'built-in defaults' if config.source == '<defaults>' else config.source})"
+
+
+def _starting_gains(config: Config, store: StateStore | None, options: RunOptions) -> _StartingGains:
+    """The gains of the command line; else those the last accepted request saved, if the file is
+    usable; else the configured ones."""
+    if options.gains_from:
+        return _StartingGains(f"from {options.gains_from}")
+    if store is None:
+        return _StartingGains(_configured(config))
     loaded = store.load_gains(config.gain_bounds)
     if loaded.problem:
         log.error("%s; using the configured gains %s", loaded.problem, config.gains)
     if loaded.gains is None:
-        return config
-    log.info("gains from %s: %s", store.gains_path, loaded.gains)
-    return dataclasses.replace(config, gains=loaded.gains)
+        return _StartingGains(_configured(config))
+    return _StartingGains(f"persisted: {loaded.origin}", loaded.gains, str(store.gains_path))
 
 
 def _start_or_stay_idle(loop: ControlLoop, autostart: bool, last_end: LastEnd) -> None:
@@ -245,9 +303,11 @@ def _start_or_stay_idle(loop: ControlLoop, autostart: bool, last_end: LastEnd) -
 
 def start_bus(
     system: System, store: StateStore | None, io: IoWorker | None, status: dict[str, Any] | None = None,
+    configured: PidGains | None = None, gains_origin: str = "",
 ) -> tuple[BusProcess, BusLink]:
     """Start the bus process on the system's shared ring (with `status`, the daemon's first status
-    snapshot), and make its link the loop's slack task."""
+    snapshot; `configured`, the gains `ufmd gains reset` returns to, if not the active ones; and
+    where the active ones came from), and make its link the loop's slack task."""
     config, loop = system.config, system.loop
     save = None
     if store is not None and io is not None:
@@ -257,6 +317,8 @@ def start_bus(
         "config": config_mod.to_data(config), "source": config.source,
         "state_dir": config.daemon.state_dir if store is not None else "",
         "predict": config.daemon.predict_gains,
+        "configured_gains": dataclasses.asdict(configured or config.gains),
+        "gains_origin": gains_origin or _configured(config),
         "status": status or status_snapshot(system, io, NOT_RECORDED, 1),
     }
     bus = BusProcess(setup, system.shared_ring)  # type: ignore[arg-type]
@@ -276,8 +338,10 @@ def status_snapshot(system: System, io: IoWorker | None, last_end: LastEnd, bus_
     }
 
 
-def _save_gains(io: IoWorker, store: StateStore, gains: PidGains, cycle: int) -> None:
-    io.submit(lambda: store.save_gains(gains, cycle))
+def _save_gains(io: IoWorker, store: StateStore, gains: PidGains, cycle: int, requester: str, reset: bool) -> None:
+    """Accepted gains are kept for the next start; a reset forgets them (the next start uses the
+    configured gains)."""
+    io.submit(store.forget_gains if reset else lambda: store.save_gains(gains, cycle, requester))
 
 
 def confirm_safe(hal: Hal, lost: bool) -> str:
@@ -358,7 +422,7 @@ def _supervise(system: System, control: ControlThread, notifier: Notifier, out: 
         while not control.done.wait(interval):
             _drain_events(loop)
             housekeeping()
-            print(_status_line(loop, per_status), file=out, flush=True)
+            print(_status_line(loop, per_status, width_of(out)), file=out, flush=True)
     control.join()
     _drain_events(loop)
     housekeeping()
@@ -378,35 +442,46 @@ def _drain_events(loop: ControlLoop) -> None:
         log.log(level, "cycle %d: %s: %s", event.cycle, event.kind, event.text)
 
 
-def _status_line(loop: ControlLoop, window: int) -> str:
+def _status_line(loop: ControlLoop, window: int, width: int | None) -> str:
+    """The status line, without the fields that do not fit `width` (the least useful first)."""
     stats = loop.stats
     p = stats.percentiles_us(window)
-    return (
-        f"t={loop.timebase.now_s:8.2f} s {loop.supervisor.state.name:<8} r={loop.last_r:+.3f} "
-        f"y={loop.last_y:+.4f} rad u={loop.last_u:+6.3f} V "
-        f"wake p99={p.get('wake_p99_us', math.nan):7.1f} us compute p99={p.get('compute_p99_us', math.nan):6.1f} us "
-        f"overruns={stats.overruns} misses={loop.supervisor.misses}"
-    )
+    return fit([
+        (0, f"t={loop.timebase.now_s:8.2f} s"), (0, f"{loop.supervisor.state.name:<8}"),
+        (0, f"r={signed(loop.last_r, 3, 6)}"), (0, f"y={signed(loop.last_y, 4, 7)} rad"), (0, f"u={signed(loop.last_u, 3, 6)} V"),
+        (2, f"wake p99={p.get('wake_p99_us', math.nan):7.1f} us"),
+        (3, f"compute p99={p.get('compute_p99_us', math.nan):6.1f} us"),
+        (1, f"overruns={stats.overruns}"), (1, f"misses={loop.supervisor.misses}"),
+    ], width)
 
 
-def _print_header(system: System, options: RunOptions, bus_where: str, out: TextIO) -> None:
+def _print_header(
+    system: System, options: RunOptions, gains: _StartingGains, store: StateStore | None, bus_where: str, out: TextIO,
+) -> None:
+    """What runs, with which gains from where, what it keeps where, and how to talk to it."""
     cfg = system.config
     hal = system.hal
     model = getattr(hal, "model", None)
     mode = "virtual time" if options.virtual_time else "real time"
-    print(
-        f"ufmd: {hal.info.name} rig, period {cfg.loop.period_s * 1e3:g} ms ({mode}), "
-        f"reference {system.loop.reference.name}, gains Kp={cfg.gains.kp:g} Ki={cfg.gains.ki:g} Kd={cfg.gains.kd:g}"
-        + (f", model {model.name} ({model.stability_text()})" if model is not None else ""),
-        file=out,
-        flush=True,
-    )
+    g = cfg.gains
+    lines = [f"{hal.info.name} rig, period {cfg.loop.period_s * 1e3:g} ms ({mode}), reference {system.loop.reference.name}"]
+    if model is not None:
+        lines.append(f"model {model.name} ({model.stability_text()})")
+    lines.append(f"gains Kp={g.kp:g} Ki={g.ki:g} Kd={g.kd:g}, {gains.origin}")
+    if gains.gains is not None:
+        lines.append(f"  (from {gains.kept_in}; ufmd gains reset returns to the configured ones)")
+    if store is not None:
+        lines.append(f"state in {store.state_dir}: gains, audit log, how the run ended")
+    if options.record_path is not None:
+        lines.append(f"recording to {options.record_path} (written at the end)")
     if bus_where:
-        print(f"ufmd: Zenoh on {bus_where}, keys {cfg.bus.key_prefix}/**", file=out, flush=True)
+        lines.append(f"Zenoh on {bus_where}, keys {cfg.bus.key_prefix}/**")
     if not options.virtual_time:
         state = system.loop.supervisor.state.name
-        hint = "" if state == "RUNNING" else " (ufmd cmd arm, then ufmd cmd start, to move the arm)"
-        print(f"ufmd: {state}{hint}; Ctrl-C or SIGTERM stops with the output safe", file=out, flush=True)
+        hint = "" if state == "RUNNING" else " (ufmd cmd arm, then ufmd cmd start)"
+        lines.append(f"{state}{hint}; Ctrl-C, SIGTERM or ufmd cmd stop ends it")
+    for line in lines:
+        print(f"ufmd: {line}", file=out, flush=True)
 
 
 def _record(system: System, recorder: Recorder, out: TextIO) -> None:
@@ -445,13 +520,14 @@ def _print_summary(system: System, out: TextIO) -> None:
     s = loop.stats
     sup = loop.supervisor
     p = s.percentiles_us()
-    print(
+    width = width_of(out)
+    print(wrap(
         f"loop: {s.cycles} cycles, {s.overruns} overruns, {s.missed_periods} missed periods, "
         f"{sup.late_wakes} late wakes, {sup.misses} cycles without a sample, {sup.fault_count} faults; "
         f"compute p50 {p.get('compute_p50_us', math.nan):.1f} us, p99 {p.get('compute_p99_us', math.nan):.1f} us; "
         f"wake p50 {p.get('wake_p50_us', math.nan):.1f} us, p99 {p.get('wake_p99_us', math.nan):.1f} us, "
-        f"max {p.get('wake_max_us', math.nan):.1f} us",
+        f"max {p.get('wake_max_us', math.nan):.1f} us", width),
         file=out,
     )
     if system.rt_report.steps:
-        print(system.rt_report.summary(), file=out)
+        print(wrap(system.rt_report.summary(), width), file=out)

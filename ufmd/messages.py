@@ -109,9 +109,11 @@ def _number(message: Mapping[str, Any], key: str) -> float:
 class GainsRequest:
     gains: PidGains
     requester: str
+    reset: bool = False  # back to the configured gains (and no persisted ones for the next start)
 
 
 GAINS_FIELDS = {"v", "kp", "ki", "kd", "requester"}
+GAINS_RESET_FIELDS = {"v", "requester"}
 
 
 def parse_gains_request(message: Mapping[str, Any], bounds: GainBounds) -> GainsRequest:
@@ -123,6 +125,16 @@ def parse_gains_request(message: Mapping[str, Any], bounds: GainBounds) -> Gains
     if problem:
         raise MessageError(problem)
     return GainsRequest(gains, _text(message, "requester"))
+
+
+def parse_gains_reset(message: Mapping[str, Any] | None, configured: PidGains, bounds: GainBounds) -> GainsRequest:
+    """A request to go back to the configured gains (payload optional): judged as a set request
+    for them, so that a reset passes the same checks as any other change."""
+    message = {"v": SCHEMA_VERSION} if message is None else message
+    _check_version(message)
+    _check_fields(message, GAINS_RESET_FIELDS)
+    request = parse_gains_request({**message, **gains_map(configured)}, bounds)
+    return GainsRequest(request.gains, request.requester, reset=True)
 
 
 def gains_map(gains: PidGains) -> dict[str, float]:

@@ -198,6 +198,8 @@ MAX_FREQUENCY_HZ = 100.0  # far above the hub's bandwidth
 class ReferenceConfig:
     """The [reference] table: which waveform and its parameters."""
 
+    KINDS = ("bang-bang", "step", "square", "sine", "hold")
+
     kind: str = "bang-bang"
     amplitude_rad: float = 0.3
     start_s: float = 1.0  # step, square
@@ -206,9 +208,8 @@ class ReferenceConfig:
     offset_rad: float = 0.0  # square, sine, hold
 
     def __post_init__(self) -> None:
-        kinds = ("bang-bang", "step", "square", "sine", "hold")
-        if self.kind not in kinds:
-            raise ValueError(f"kind = {self.kind!r}: expected one of {', '.join(kinds)}")
+        if self.kind not in self.KINDS:
+            raise ValueError(f"kind = {self.kind!r}: expected one of {', '.join(self.KINDS)}")
         # Bounds far beyond any experiment on the rig, so that no request can overflow the law.
         if not 0.0 <= self.start_s <= MAX_TIME_S:
             raise ValueError(f"start_s = {self.start_s!r}: expected 0 .. {MAX_TIME_S:g} s")

@@ -42,11 +42,20 @@ def write_atomically(path: Path, data: bytes) -> None:
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
-    dir_fd = os.open(path.parent, os.O_RDONLY)
+    _fsync_directory(path.parent)
+
+
+def _fsync_directory(directory: Path) -> None:
+    """Make a rename or a removal in `directory` survive a crash."""
+    dir_fd = os.open(directory, os.O_RDONLY)
     try:
         os.fsync(dir_fd)
     finally:
         os.close(dir_fd)
+
+
+def _local_time(unix_s: Any) -> str:
+    return time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(unix_s)) if isinstance(unix_s, (int, float)) else "?"
 
 
 def _read_record(path: Path, schema: int) -> dict[str, Any]:
@@ -65,6 +74,7 @@ def _write_record(path: Path, record: dict[str, Any]) -> None:
 class LoadedGains:
     gains: PidGains | None  # None: use the configured gains
     problem: str  # why the file was not used ("" when it was, or when there is none)
+    origin: str = ""  # when and by whom they were set: "set 2026-12-16 15:40:12 by alice@rig-pc"
 
 
 @dataclass(frozen=True)
@@ -100,12 +110,18 @@ class StateStore:
         problem = bounds.violation(gains)
         if problem:
             return LoadedGains(None, f"{path}: {problem}")
-        return LoadedGains(gains, "")
+        return LoadedGains(gains, "", f"set {_local_time(data.get('saved_unix_s'))} by {data.get('requester') or '?'}")
 
-    def save_gains(self, gains: PidGains, cycle: int) -> None:
+    def save_gains(self, gains: PidGains, cycle: int, requester: str = "") -> None:
+        """Accepted gains, with who asked for them and when, for the next start to use and say."""
         record = {"v": GAINS_SCHEMA, "kp": gains.kp, "ki": gains.ki, "kd": gains.kd, "cycle": cycle,
-                  "saved_unix_s": time.time()}
+                  "saved_unix_s": time.time(), "requester": requester}
         _write_record(self.gains_path, record)
+
+    def forget_gains(self) -> None:
+        """No persisted gains: the next start uses the configured ones (`ufmd gains reset`)."""
+        self.gains_path.unlink(missing_ok=True)
+        _fsync_directory(self.state_dir)
 
     def last_end(self) -> LastEnd:
         path = self.run_path
@@ -116,7 +132,7 @@ class StateStore:
             end, pid, started = data["end"], data.get("pid"), data.get("started_unix_s")
         except (OSError, ValueError, KeyError, TypeError) as exc:
             return LastEnd(False, f"{path} is unreadable ({type(exc).__name__}: {exc}): the last end is unknown")
-        when = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(started)) if isinstance(started, (int, float)) else "?"
+        when = _local_time(started)
         if end == "running":
             return LastEnd(False, f"the last run (pid {pid}, started {when}) did not end: killed, crashed or power lost")
         if end == "clean":
@@ -186,6 +202,11 @@ class Recorder:
     def drain_when_half_full(self) -> None:
         if self.ring.seq - self.next_seq >= self.ring.capacity // 2:
             self.drain()
+
+    def discard(self) -> None:
+        """An interrupted run: no recording, and no spool left behind."""
+        self._spool.close()
+        self._spool_path.unlink(missing_ok=True)
 
     def finish(self, header: str) -> tuple[int, int]:
         """Write the CSV; the number of rows and of samples lost (the ring lapped a drain)."""

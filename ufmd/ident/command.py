@@ -1,24 +1,27 @@
 """`ufmd identify DATA ...`: the order sweep from the command line.
 
 Prints the tables, and with --out writes summary.md/.csv/.json, the best model of each method
-(best_<method>.toml) and the PNG figures. Exit status 2 for a bad file, column or option.
+(best_<method>.toml) and the PNG figures, all at once at the end (an interrupt leaves the folder
+as it was). Exit status 2 for a bad file, column or option, 130 when interrupted.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from pathlib import Path
 
 from ufmd.ident import report
 from ufmd.ident.data import DataError, Selection, load, parse_column
 from ufmd.ident.estimate import METHODS, EstimationOptions, ParameterBounds
-from ufmd.ident.progress import ProgressBar
+from ufmd.progress import ProgressBar
 from ufmd.ident.residuals import CorrelationOptions
 from ufmd.ident.sweep import SweepOptions, SweepResult, run_sweep
 from ufmd.ident.validation import Split
 from ufmd.optimize.cuckoo import CuckooOptions
 from ufmd.optimize.flower import FlowerOptions
+from ufmd.output_folder import staged
 
 EXIT_USAGE = 2
 
@@ -57,15 +60,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def parse_orders(text: str) -> tuple[int, ...]:
     orders: list[int] = []
-    try:
-        for part in text.split(","):
-            low, _, high = part.partition("-")
+    for part in text.split(","):
+        low, _, high = part.partition("-")
+        try:
             first, last = int(low), int(high) if high else int(low)
-            orders += range(first, last + 1)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"orders '{text}': expected e.g. 2-10 or 2,4,6") from None
-    if not orders or min(orders) < 1:
-        raise argparse.ArgumentTypeError(f"orders '{text}': expected orders >= 1")
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"'{text}': expected orders as 2-10 or 2,4,6") from None
+        if first > last:
+            raise argparse.ArgumentTypeError(f"'{part}': the range runs downwards; write {last}-{first}")
+        if first < 1:
+            raise argparse.ArgumentTypeError(f"'{part}': an order is 1 or more")
+        orders += range(first, last + 1)
     return tuple(sorted(set(orders)))
 
 
@@ -112,17 +117,19 @@ def sweep_options(args: argparse.Namespace) -> SweepOptions:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        options = sweep_options(args)
-        record = load(args.data, Selection(args.input, args.output, args.var, args.time), args.ts)
-        result = run_sweep(record, options, ProgressBar(enabled=args.progress))
+        with staged(args.out) if args.out is not None else contextlib.nullcontext() as folder:
+            options = sweep_options(args)
+            record = load(args.data, Selection(args.input, args.output, args.var, args.time), args.ts)
+            result = run_sweep(record, options, ProgressBar(enabled=args.progress))
+            print(report.terminal_text(result))
+            if folder is not None:
+                written = report.write(result, folder)
+                figures = [] if args.no_figures else _figures(result, folder)
     except (DataError, ValueError) as exc:
         print(f"ufmd: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    print(report.terminal_text(result))
     if args.out is not None:
-        written = report.write(result, args.out)
-        figures = [] if args.no_figures else _figures(result, args.out)
-        print(f"\nwrote {written.summary_md}, {written.summary_csv.name}, {written.summary_json.name}, "
+        print(f"\nwrote {written.summary_md.name}, {written.summary_csv.name}, {written.summary_json.name}, "
               f"{len(written.models)} model file(s) and {len(figures)} figure(s) to {args.out}")
     return 0
 

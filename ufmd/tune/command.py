@@ -1,4 +1,8 @@
-"""`ufmd tune`: tune PID gains on a model and compare them with the heuristic (and the study's)."""
+"""`ufmd tune`: tune PID gains on a model and compare them with the heuristic (and the study's).
+
+A progress bar on stderr (on a terminal) follows the search; the folder of --out is written all
+at once at the end (an interrupt leaves it as it was).
+"""
 
 from __future__ import annotations
 
@@ -8,13 +12,18 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from ufmd.arx import load_model
+from ufmd.optimize.problem import CostFunction, SearchOptions
+from ufmd.output_folder import staged
 from ufmd.pid import HEURISTIC_GAINS, PAPER_FPA_GAINS, GainBounds, PidConfig, PidGains
+from ufmd.progress import ProgressBar
 from ufmd.reference import ReferenceConfig
 from ufmd.tune.closed_loop import Rig, Scenario
 from ufmd.tune.objective import CRITERIA, Objective
 from ufmd.tune.report import compare, markdown_table, write_gains_file, write_summary
-from ufmd.tune.tuner import DEFAULT_TUNING_BOUNDS, METHODS, TuneSettings, tune
+from ufmd.tune.tuner import DEFAULT_TUNING_BOUNDS, METHODS, TuneSettings, population_cost, tune
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -37,6 +46,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--push", action="store_true", help="send the tuned gains to a running daemon")
     p.add_argument("--connect", action="append", metavar="ENDPOINT", help="the daemon's endpoint for --push")
     p.add_argument("--rig", default="rig1", help="the rig id for --push")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar on stderr (default: when it is a terminal)")
     p.set_defaults(handler=_run)
 
 
@@ -55,29 +66,53 @@ def _settings(args: argparse.Namespace) -> TuneSettings:
     )
 
 
+def _with_progress(cost: CostFunction, options: SearchOptions, progress: ProgressBar) -> CostFunction:
+    """`cost`, reporting the evaluations done of the search's budget and the best cost so far."""
+    per_generation = getattr(options, "evaluations_per_generation", options.population)
+    total = options.population + per_generation * options.generations
+    done, best = 0, float("inf")
+
+    def counted(population: np.ndarray) -> np.ndarray:
+        nonlocal done, best
+        costs = cost(population)
+        done += len(population)
+        finite = costs[np.isfinite(costs)]
+        best = min(best, float(finite.min())) if finite.size else best
+        progress(min(done, total), total, f"best {best:.4g}")
+        return costs
+
+    return counted
+
+
 def _run(args: argparse.Namespace) -> int:
     model = load_model(args.model)
     rig = Rig.like_sim(model)
     scenario = Scenario(ReferenceConfig().build(), args.duration, PidConfig(), args.period)
-    settings = _settings(args)
-    started = time.perf_counter()
-    result = tune(rig, scenario, settings)
-    elapsed = time.perf_counter() - started
-    baseline = PidGains(*args.baseline) if args.baseline else HEURISTIC_GAINS
-    gain_sets = {"heuristic": baseline, "paper FPA": PAPER_FPA_GAINS, f"tuned {args.method.upper()}": result.gains}
-    rows, run = compare(rig, scenario, settings.objective, gain_sets)
-    args.out.mkdir(parents=True, exist_ok=True)
-    header = (
-        f"# PID tuning on {model.name or args.model} ({args.method.upper()}, seed {args.seed})\n\n"
-        f"{settings.objective.criterion.upper()} over {args.duration:g} s of the bang-bang reference at "
-        f"{args.period * 1e3:g} ms; {result.evaluations} evaluations in {elapsed:.2f} s. The first row is the baseline."
-    )
-    write_gains_file(args.out / "gains.toml", result.gains,
-                     f"tuned by ufmd tune --method {args.method} --seed {args.seed} on {model.name or args.model}")
-    write_summary(args.out, result, rows, header, settings.objective.criterion)
-    from ufmd.tune.figures import write_figures
+    try:
+        settings = _settings(args)
+    except ValueError as exc:  # a budget or a range that cannot be searched
+        print(f"ufmd tune: error: {exc}", file=sys.stderr)
+        return 2
+    with staged(args.out) as folder:
+        started = time.perf_counter()
+        options = settings.fpa if args.method == "fpa" else settings.csa
+        cost = _with_progress(population_cost(rig, scenario, settings.objective), options, ProgressBar(enabled=args.progress))
+        result = tune(rig, scenario, settings, cost)
+        elapsed = time.perf_counter() - started
+        baseline = PidGains(*args.baseline) if args.baseline else HEURISTIC_GAINS
+        gain_sets = {"heuristic": baseline, "paper FPA": PAPER_FPA_GAINS, f"tuned {args.method.upper()}": result.gains}
+        rows, run = compare(rig, scenario, settings.objective, gain_sets)
+        header = (
+            f"# PID tuning on {model.name or args.model} ({args.method.upper()}, seed {args.seed})\n\n"
+            f"{settings.objective.criterion.upper()} over {args.duration:g} s of the bang-bang reference at "
+            f"{args.period * 1e3:g} ms; {result.evaluations} evaluations in {elapsed:.2f} s. The first row is the baseline."
+        )
+        write_gains_file(folder / "gains.toml", result.gains,
+                         f"tuned by ufmd tune --method {args.method} --seed {args.seed} on {model.name or args.model}")
+        write_summary(folder, result, rows, header, settings.objective.criterion)
+        from ufmd.tune.figures import write_figures
 
-    write_figures(args.out, run, list(gain_sets), result)
+        write_figures(folder, run, list(gain_sets), result)
     print(header.replace("# ", "", 1))
     print()
     print(markdown_table(rows, settings.objective.criterion))
@@ -95,7 +130,7 @@ def _push(args: argparse.Namespace, gains: PidGains) -> int:
         with Client(connect=tuple(args.connect or (DEFAULT_ENDPOINT,)), prefix=f"ufm/{args.rig}") as client:
             answer = client.set_gains(gains)
     except ClientError as exc:
-        print(f"ufmd: push failed: {exc}", file=sys.stderr)
+        print(f"ufmd: push failed (the gains are in {args.out / 'gains.toml'}): {exc}", file=sys.stderr)
         return 3
     if not answer["ok"]:
         print(f"ufmd: the daemon refused the gains: {answer['reason']}", file=sys.stderr)

@@ -1,4 +1,4 @@
-"""A one-line progress bar on stderr for long sweeps; silent where stderr is not a terminal."""
+"""A one-line progress bar on stderr for long work (identify, tune); silent where stderr is not a terminal."""
 
 from __future__ import annotations
 
