@@ -39,7 +39,7 @@ def test_set_gains_then_telemetry_and_status_show_them_and_a_restart_keeps_them(
         assert status["gains"] == messages.gains_map(new) and status["bus"]["gains_accepted"] == 1
     with running_daemon(tmp_path) as daemon, daemon.client() as client:
         assert client.gains()["gains"] == messages.gains_map(new)
-        assert "gains from" in daemon.output()
+        assert "gains Kp=5 Ki=4 Kd=0.6, persisted: set " in daemon.output() and " by test" in daemon.output()
     audit = [json.loads(line) for line in (tmp_path / "state" / "audit.jsonl").read_text().splitlines()]
     assert audit[0]["result"] == "accepted" and audit[0]["requester"] == "test"
     assert audit[0]["old"] == messages.gains_map(PidGains(6.0, 4.4613, 0.5))

@@ -306,7 +306,7 @@ def _watch_line(state: _WatchState, rate_hz: float, width: int | None = None) ->
         return "-" if value is None else f"{value:+.4f}"
     s = STATE_NAMES[b["state"][-1]] if 0 <= b["state"][-1] < len(STATE_NAMES) else str(b["state"][-1])
     return fit([
-        (0, f"t={b['t'][-1]:8.2f} s"), (0, f"{s:<7}"), (0, f"r={last('r'):>7}"), (0, f"y={last('y'):>7} rad"),
-        (0, f"u={last('u'):>7} V"), (4, f"accel={last('accel'):>8} m/s^2"), (1, f"| {rate_hz:5.1f}/s"),
-        (3, f"{state.samples} received"), (1, f"{state.lost} lost"), (2, f"| {_gains_text(b['gains'])}"),
+        (0, f"t={b['t'][-1]:7.2f} s"), (0, f"{s:<7}"), (0, f"r={last('r'):>7}"), (0, f"y={last('y'):>7} rad"),
+        (0, f"u={last('u'):>7} V"), (4, f"accel={last('accel'):>8} m/s^2"), (1, f"| {rate_hz:.0f} samples/s, {state.lost} lost"),
+        (3, f"({state.samples} received)"), (2, f"| {_gains_text(b['gains'])}"),
     ], width)

@@ -14,16 +14,14 @@ Field = tuple[int, str]
 
 
 def width_of(stream: TextIO) -> int | None:
-    """The columns of the terminal `stream` writes to ($COLUMNS first); None for anything else."""
-    columns = os.environ.get("COLUMNS", "")
-    if columns.isdigit() and int(columns) > 0:
-        return int(columns)
+    """The columns of the terminal `stream` writes to ($COLUMNS if set); None for anything else."""
     try:
-        if stream.isatty():
-            return os.get_terminal_size(stream.fileno()).columns
+        if not stream.isatty():
+            return None
+        columns = os.environ.get("COLUMNS", "")
+        return int(columns) if columns.isdigit() and int(columns) > 0 else os.get_terminal_size(stream.fileno()).columns
     except (AttributeError, OSError, ValueError):  # no file descriptor (a StringIO), or a closed one
-        pass
-    return None
+        return None
 
 
 def fit(fields: Sequence[Field], width: int | None) -> str:
