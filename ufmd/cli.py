@@ -93,7 +93,7 @@ class Parser(argparse.ArgumentParser):
             self.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {_with_suggestion(message)}; see {self.prog} --help\n")
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {_with_suggestion(message)} (see {self.prog} --help)\n")
 
 
 def _with_suggestion(message: str) -> str:
@@ -207,9 +207,9 @@ def _parser(chosen: str | None = None) -> argparse.ArgumentParser:
         "record in the state directory ([daemon] state_dir, /var/lib/ufmd by default)."))
     run.add_argument("--config", type=Path, help="TOML configuration file (default: built-in defaults)")
     run.add_argument("--sim", action="store_true", help="use the simulated rig whatever the configuration says")
-    run.add_argument("--duration", type=_positive_float, metavar="S", help="stop after S seconds (of loop time)")
+    run.add_argument("--duration", type=positive_number, metavar="S", help="stop after S seconds (of loop time)")
     run.add_argument("--virtual-time", action="store_true", help="run as fast as possible in simulated time")
-    run.add_argument("--listen", action="append", metavar="ENDPOINT", help="Zenoh endpoint to listen on (repeatable)")
+    run.add_argument("--listen", action="append", type=endpoint, metavar="ENDPOINT", help="Zenoh endpoint to listen on (repeatable)")
     run.add_argument("--no-bus", action="store_true", help="run without the Zenoh interface")
     run.add_argument("--state-dir", metavar="DIR", help="where the gains, the audit log and the run record are kept")
     run.add_argument("--autostart", action="store_true",
@@ -243,14 +243,25 @@ def _parser(chosen: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
-def _positive_float(text: str) -> float:
+def positive_number(text: str) -> float:
+    """An option's value that must be a finite number > 0 (seconds, mostly)."""
     try:
         value = float(text)
     except ValueError:
         value = float("nan")
-    if not value > 0:
+    if not 0 < value < float("inf"):
         raise argparse.ArgumentTypeError(f"'{text}': expected a number > 0")
     return value
+
+
+def endpoint(text: str) -> str:
+    """An option's Zenoh endpoint, checked for its form before Zenoh sees it."""
+    from ufmd.bus_config import endpoint as checked
+
+    try:
+        return checked(text)
+    except ValueError as exc:  # argparse would print "invalid endpoint value" without the reason
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -282,7 +293,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise ConfigError(f"{gains_from}: {exc}") from None
         problem = config.gain_bounds.violation(gains)
         if problem:
-            raise ConfigError(f"{gains_from}: {problem} of [gain_bounds] ({config.source})")
+            where = "" if config.source == "<defaults>" else f" in {config.source}"
+            raise ConfigError(f"{gains_from}: {problem} of [gain_bounds]{where}")
         config = dataclasses.replace(config, gains=gains)
     options = RunOptions(duration_s=args.duration, virtual_time=args.virtual_time, gains_from=gains_from,
                          record_path=args.record, autostart=args.autostart)

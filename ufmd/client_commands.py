@@ -9,7 +9,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ufmd.bus_config import DEFAULT_ENDPOINT, endpoint
+from ufmd.bus_config import DEFAULT_ENDPOINT
+from ufmd.cli import endpoint, positive_number
 from ufmd.client import Client, ClientError
 from ufmd.columns import fit, width_of
 from ufmd.config import ConfigError, toml_tables
@@ -44,12 +45,12 @@ REFERENCE_HELP = {
 
 def register(sub: argparse._SubParsersAction) -> None:
     common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--connect", action="append", type=_endpoint, metavar="ENDPOINT",
+    common.add_argument("--connect", action="append", type=endpoint, metavar="ENDPOINT",
                         help=f"the daemon's Zenoh endpoint (default {DEFAULT_ENDPOINT}; repeatable)")
     common.add_argument("--zenoh-config", default="", metavar="FILE", help="a Zenoh JSON5 file (TLS certificates)")
     common.add_argument("--rig", default="rig1", help="the rig id (key prefix ufm/<rig>)")
     common.add_argument("--prefix", default="", help="the key prefix, if not ufm/<rig>")
-    common.add_argument("--timeout", type=_seconds, default=3.0, metavar="S", help="how long to wait for an answer")
+    common.add_argument("--timeout", type=positive_number, default=3.0, metavar="S", help="how long to wait for an answer")
     common.add_argument("--json", action="store_true", help="print the daemon's answer as JSON")
 
     gains = sub.add_parser("gains", description=(
@@ -81,26 +82,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     cmd.set_defaults(handler=_cmd)
 
     watch = sub.add_parser("watch", parents=[common])
-    watch.add_argument("--duration", type=_seconds, metavar="S", help="stop after S seconds")
-    watch.add_argument("--interval", type=_seconds, default=0.5, metavar="S", help="refresh period")
+    watch.add_argument("--duration", type=positive_number, metavar="S", help="stop after S seconds")
+    watch.add_argument("--interval", type=positive_number, default=0.5, metavar="S", help="refresh period")
     watch.set_defaults(handler=_watch)
-
-
-def _endpoint(text: str) -> str:
-    try:
-        return endpoint(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not 0 < value < float("inf"):
-        raise argparse.ArgumentTypeError(f"'{text}': expected a number of seconds > 0")
-    return value
 
 
 def _client(args: argparse.Namespace) -> Client:

@@ -262,7 +262,8 @@ def _state_store(config: Config) -> StateStore | None:
     try:
         store.prepare()
     except OSError as exc:
-        raise ConfigError(f"{config.source}: [daemon] state_dir = {config.daemon.state_dir!r}: {exc.strerror}") from None
+        raise ConfigError(f"state directory {config.daemon.state_dir}: {exc.strerror} ([daemon] state_dir, or "
+                          "--state-dir): name a folder this user may write, e.g. --state-dir .ufmd/state") from None
     return store
 
 
