@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+import ufmd as ufmd_package
 from daemon_process import free_port
 
 REPO = Path(__file__).resolve().parents[1]
@@ -140,9 +141,42 @@ def test_a_run_on_a_reference_without_segments_ends_with_its_summary(tmp_path):
     assert "MSE" in result.stdout and "loop: 500 cycles" in result.stdout
 
 
-@pytest.mark.parametrize("command", ["run", "check-config", "model", "gains", "status", "cmd", "watch", "identify",
-                                     "tune", "sim-device"])
-def test_every_sub_command_has_a_working_help(command):
+SUB_COMMANDS = ["run", "check-config", "model", "completion", "gains", "status", "cmd", "watch", "identify", "tune",
+                "sim-device"]
+
+
+@pytest.mark.parametrize("command", SUB_COMMANDS)
+def test_every_sub_command_has_a_working_help_and_version(command):
     result = ufmd(command, "--help")
     assert result.returncode == 0, result.stderr
     assert result.stdout.startswith(f"usage: ufmd {command}")
+    version = ufmd(command, "--version")
+    assert version.returncode == 0 and version.stdout == f"ufmd {ufmd_package.__version__}\n", version
+
+
+def test_the_help_opens_with_what_ufmd_does_and_the_cmd_help_lists_the_reference_kinds():
+    top = ufmd("--help").stdout
+    assert top.splitlines()[2].startswith("ufmd runs the PID control loop of the underwater flexible manipulator")
+    assert "ufmd cmd stop" in top and "130 interrupted" in top
+    cmd = ufmd("cmd", "--help").stdout
+    assert "{bang-bang,step,square,sine,hold}" in cmd and "stop       the output safe, then the daemon ends" in cmd
+
+
+def complete(line: str, tmp_path: Path) -> list[str]:
+    """What bash's tab completion offers for `line` (argcomplete's protocol, answered into a file)."""
+    answer = tmp_path / "completions"
+    env = {**os.environ, "_ARGCOMPLETE": "1", "_ARGCOMPLETE_SHELL": "bash", "COMP_LINE": line,
+           "COMP_POINT": str(len(line)), "_ARGCOMPLETE_STDOUT_FILENAME": str(answer)}
+    result = subprocess.run([sys.executable, "-m", "ufmd"], capture_output=True, text=True, timeout=60, cwd=REPO,
+                            env=env)
+    assert result.returncode == 0, result.stderr
+    return [word.strip() for word in answer.read_text().split("\v")]
+
+
+def test_tab_completion_offers_the_commands_and_a_sub_command_s_options(tmp_path):
+    assert "gains" in complete("ufmd ga", tmp_path)
+    assert {"get", "set", "reset"} <= set(complete("ufmd gains ", tmp_path))
+    assert {"--kp", "--ki", "--kd"} <= set(complete("ufmd gains set --k", tmp_path))
+    assert {"step", "sine"} <= set(complete("ufmd cmd reference --kind ", tmp_path))
+    bash = ufmd("completion", "bash")
+    assert bash.returncode == 0 and "complete " in bash.stdout and "ufmd" in bash.stdout

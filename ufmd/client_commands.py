@@ -198,8 +198,9 @@ def _status(args: argparse.Namespace) -> int:
         loop = answer["loop"]
         bus = answer["bus"]
         print(f"rig {answer['rig']}: {answer['state']}" + (f" ({answer['fault']})" if answer["fault"] else ""))
-        print(f"  gains {_gains_text(answer['gains'])} (revision {answer['gains_revision']}), "
-              f"{answer.get('gains_origin', '')}")
+        print(f"  gains {_gains_text(answer['gains'])} (revision {answer['gains_revision']})")
+        if answer.get("gains_origin"):
+            print(f"    {answer['gains_origin']}")
         print(f"  reference {answer['reference']}, cycle {answer['cycle']} at {answer['period_s'] * 1e3:g} ms")
         print(f"  {loop['overruns']} overruns, {loop['missed_periods']} missed periods, {loop['misses']} cycles "
               "without a sample")
