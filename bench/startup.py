@@ -5,7 +5,10 @@
 - import time: the modules `ufmd run --sim` imports before its first cycle, and those of
   `ufmd status`, each in a fresh interpreter (median of --repeat runs; the interpreter's own
   start-up is printed apart);
-- whole commands from the shell: `ufmd --help`, and `ufmd status` against a running daemon;
+- whole commands from the shell, in one run against `python3 -c pass` (the interpreter alone,
+  the floor): `ufmd --help`, `ufmd status` and `ufmd gains get` against a running daemon, and
+  one tab completion (`ufmd gains set --k<TAB>`), interleaved round by round so that a busy
+  machine slows each alike (median of --repeat rounds);
 - exec → READY=1: from starting `ufmd run --sim` to its sd_notify READY (a socket of ours);
 - resident memory of the running daemon with the default real-time set-up (memory locked):
   its control process and its bus process, for `--duration 10` and `--duration 86400`.
@@ -25,9 +28,11 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 UFMD = [sys.executable, "-m", "ufmd"]
+#: The command as an operator types it: the venv's console script, where it is installed.
+SCRIPT = Path(sys.executable).with_name("ufmd")
 
-RUN_IMPORTS = "from ufmd.cli import _parser; _parser('run'); import ufmd.daemon, hal_sim.simhal"
-STATUS_IMPORTS = "from ufmd.cli import _parser; _parser('status'); import ufmd.client"
+RUN_IMPORTS = "from ufmd.parser import _parser; _parser('run'); import ufmd.daemon, hal_sim.simhal"
+STATUS_IMPORTS = "from ufmd.parser import _parser; _parser('status'); import ufmd.client"
 
 
 def free_port() -> int:
@@ -50,6 +55,30 @@ def seconds_to_run(command: list[str], repeat: int) -> float:
         subprocess.run(command, capture_output=True, check=False, cwd=REPO)
         runs.append(time.perf_counter() - started)
     return statistics.median(runs)
+
+
+def whole_commands(endpoint: str, repeat: int) -> dict[str, float]:
+    """Median wall time of each command, the commands taking turns within each round."""
+    ufmd = [str(SCRIPT)] if SCRIPT.exists() else UFMD
+    line = "ufmd gains set --k"
+    completion = {**os.environ, "_ARGCOMPLETE": "1", "COMP_LINE": line, "COMP_POINT": str(len(line)),
+                  "_ARGCOMPLETE_STDOUT_FILENAME": os.devnull}
+    commands = {
+        "python3 -c pass (the floor)": ([sys.executable, "-c", "pass"], None),
+        "ufmd --help": ([*ufmd, "--help"], None),
+        "ufmd status": ([*ufmd, "status", "--connect", endpoint], None),
+        "ufmd gains get": ([*ufmd, "gains", "get", "--connect", endpoint], None),
+        "tab completion of `ufmd gains set --k`": (ufmd, completion),
+    }
+    runs: dict[str, list[float]] = {name: [] for name in commands}
+    for _ in range(repeat):
+        for name, (command, env) in commands.items():
+            started = time.perf_counter()
+            result = subprocess.run(command, capture_output=True, check=False, cwd=REPO, env=env)
+            runs[name].append(time.perf_counter() - started)
+            if result.returncode != 0:
+                raise SystemExit(f"{name}: exit status {result.returncode}: {result.stderr.decode()[-300:]}")
+    return {name: statistics.median(values) for name, values in runs.items()}
 
 
 def start_daemon(state: Path, duration_s: float, notify: str) -> tuple[subprocess.Popen, str]:
@@ -86,7 +115,6 @@ def main() -> None:
     print(f"interpreter start-up alone: {bare:.3f} s")
     print(f"import time, ufmd run --sim:  {seconds_to_import(RUN_IMPORTS, n):.3f} s")
     print(f"import time, ufmd status:     {seconds_to_import(STATUS_IMPORTS, n):.3f} s")
-    print(f"whole command, ufmd --help:   {seconds_to_run([*UFMD, '--help'], n):.3f} s")
     with tempfile.TemporaryDirectory() as tmp, socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as sock:
         notify = str(Path(tmp) / "notify")
         sock.bind(notify)
@@ -98,8 +126,12 @@ def main() -> None:
                 wait_ready(sock)
                 ready.append(time.perf_counter() - started)
                 if i == 0:
-                    status = seconds_to_run([*UFMD, "status", "--connect", endpoint], n)
-                    print(f"whole command, ufmd status:   {status:.3f} s (against the running daemon)")
+                    times = whole_commands(endpoint, n)
+                    floor = times["python3 -c pass (the floor)"]
+                    print("| whole command (against the running daemon) | wall time | above the floor |")
+                    print("|---|---|---|")
+                    for name, seconds in times.items():
+                        print(f"| {name} | {seconds:.3f} s | {seconds - floor:+.3f} s |")
             finally:
                 proc.terminate()
                 proc.wait(30)

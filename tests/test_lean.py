@@ -53,12 +53,12 @@ def test_the_bus_process_loads_no_offline_tool_even_when_it_predicts():
     assert "zenoh" in modules
 
 
-def test_client_commands_load_no_offline_tool():
+def test_client_commands_load_no_offline_tool_and_no_completion():
     modules = modules_after(
         "from ufmd.cli import main\n"
         f"main(['status', '--connect', 'tcp/127.0.0.1:{free_port()}', '--timeout', '0.2'])"
     )
-    assert loaded(modules, OFFLINE) == []
+    assert loaded(modules, OFFLINE + ("argcomplete",)) == []
 
 
 def test_drivers_and_the_simulated_rig_import_no_zenoh_and_no_daemon():

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ufmd.bus_config import DEFAULT_ENDPOINT
-from ufmd.cli import endpoint, positive_number
+from ufmd.parser import endpoint, positive_number
 from ufmd.client import Client, ClientError
 from ufmd.columns import fit, width_of
 from ufmd.config import ConfigError, toml_tables
