@@ -392,7 +392,8 @@ class Bus:
                           gains_since_cycle=reply["cycle"])
             by = pending.audit.get("requester") or "?"
             when = time.strftime("%Y-%m-%d %H:%M:%S")
-            self.gains_origin = f"reset to the configured gains {when} by {by}" if pending.reset else f"set {when} by {by}"
+            what = "reset to the configured gains" if pending.reset else "set"
+            self.gains_origin = f"{what} {when} by {by}"
         if pending.prediction is not None:
             self._answer(reply["id"])
 

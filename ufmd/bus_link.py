@@ -112,7 +112,8 @@ class BusLink:
                 still.append((message, command))
                 continue
             if reply.ok and isinstance(command, SetGains) and self._save_gains is not None:
-                self._save_gains(command.gains, reply.cycle, str(message.get("requester", "")), bool(message.get("reset")))
+                requester, reset = str(message.get("requester", "")), bool(message.get("reset"))
+                self._save_gains(command.gains, reply.cycle, requester, reset)
             link.send(self._reply(message.get("id"), reply.ok, reply.detail, reply.cycle, reply.gains_revision))
         self._pending = still
 

@@ -50,7 +50,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     common.add_argument("--zenoh-config", default="", metavar="FILE", help="a Zenoh JSON5 file (TLS certificates)")
     common.add_argument("--rig", default="rig1", help="the rig id (key prefix ufm/<rig>)")
     common.add_argument("--prefix", default="", help="the key prefix, if not ufm/<rig>")
-    common.add_argument("--timeout", type=positive_number, default=3.0, metavar="S", help="how long to wait for an answer")
+    common.add_argument("--timeout", type=positive_number, default=3.0, metavar="S",
+                        help="how long to wait for an answer")
     common.add_argument("--json", action="store_true", help="print the daemon's answer as JSON")
 
     gains = sub.add_parser("gains", description=(
@@ -292,6 +293,7 @@ def _watch_line(state: _WatchState, rate_hz: float, width: int | None = None) ->
     s = STATE_NAMES[b["state"][-1]] if 0 <= b["state"][-1] < len(STATE_NAMES) else str(b["state"][-1])
     return fit([
         (0, f"t={b['t'][-1]:7.2f} s"), (0, f"{s:<7}"), (0, f"r={last('r'):>7}"), (0, f"y={last('y'):>7} rad"),
-        (0, f"u={last('u'):>7} V"), (4, f"accel={last('accel'):>8} m/s^2"), (1, f"| {rate_hz:.0f} samples/s, {state.lost} lost"),
+        (0, f"u={last('u'):>7} V"), (4, f"accel={last('accel'):>8} m/s^2"),
+        (1, f"| {rate_hz:.0f} samples/s, {state.lost} lost"),
         (3, f"({state.samples} received)"), (2, f"| {_gains_text(b['gains'])}"),
     ], width)

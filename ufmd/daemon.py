@@ -110,9 +110,9 @@ class StopRequest:
         self.signum = self.signum or signum
         self.event.set()
 
-    def ended(self, what: str) -> str:
-        """One line for a signal that ended the run before `what`: which signal, and that."""
-        return f"ufmd: {signal.Signals(self.signum).name} before {what}; nothing was run"
+    @property
+    def name(self) -> str:
+        return signal.Signals(self.signum).name
 
     @property
     def exit_status(self) -> int:
@@ -141,7 +141,7 @@ def _run_virtual(config: Config, options: RunOptions, stop: StopRequest, out: Te
     system.hal.open()
     try:
         loop.arm_and_start()
-        _print_header(system, options, _StartingGains(options.gains_from or _configured(config)), None, "", out)
+        _print_header(system, options, _starting_gains(config, None, options), None, "", out)
         loop.run(system.clock, lambda: stop.event.is_set() or loop.supervisor.state is State.FAULT,
                  _max_cycles(config, options), in_slack=recorder.drain_when_half_full if recorder else None)
         _drain_events(loop)
@@ -152,7 +152,7 @@ def _run_virtual(config: Config, options: RunOptions, stop: StopRequest, out: Te
     if stop.signum:
         if recorder is not None:
             recorder.discard()
-        print(f"ufmd: {signal.Signals(stop.signum).name} at t = {loop.timebase.now_s:.2f} s of the simulation: "
+        print(f"ufmd: {stop.name} at t = {loop.timebase.now_s:.2f} s of the simulation: "
               f"interrupted{', nothing recorded' if recorder else ''}", file=out)
         return stop.exit_status
     return _finish(system, recorder, confirmation, out)
@@ -222,10 +222,12 @@ def _run_real_time(config: Config, options: RunOptions, stop: StopRequest, out: 
 
 
 def _ended_in_start_up(system: System, stop: StopRequest, out: TextIO) -> int:
-    """The output made safe (the finally of the caller does it again, with the rest)."""
+    """One line for a signal that came before the loop ran, once the output is safe (the
+    caller's teardown then closes the rest)."""
     if not system.loop.hal_lost:
         system.hal.safe()
-    print(f"{stop.ended('the loop started')}, {confirm_safe(system.hal, system.loop.hal_lost)}", file=out, flush=True)
+    confirmation = confirm_safe(system.hal, system.loop.hal_lost)
+    print(f"ufmd: {stop.name} before the loop started; nothing was run, {confirmation}", file=out, flush=True)
     return stop.exit_status
 
 
@@ -449,7 +451,8 @@ def _status_line(loop: ControlLoop, window: int, width: int | None) -> str:
     p = stats.percentiles_us(window)
     return fit([
         (0, f"t={loop.timebase.now_s:8.2f} s"), (0, f"{loop.supervisor.state.name:<8}"),
-        (0, f"r={signed(loop.last_r, 3, 6)}"), (0, f"y={signed(loop.last_y, 4, 7)} rad"), (0, f"u={signed(loop.last_u, 3, 6)} V"),
+        (0, f"r={signed(loop.last_r, 3, 6)}"), (0, f"y={signed(loop.last_y, 4, 7)} rad"),
+        (0, f"u={signed(loop.last_u, 3, 6)} V"),
         (2, f"wake p99={p.get('wake_p99_us', math.nan):7.1f} us"),
         (3, f"compute p99={p.get('compute_p99_us', math.nan):6.1f} us"),
         (1, f"overruns={stats.overruns}"), (1, f"misses={loop.supervisor.misses}"),
@@ -465,7 +468,8 @@ def _print_header(
     model = getattr(hal, "model", None)
     mode = "virtual time" if options.virtual_time else "real time"
     g = cfg.gains
-    lines = [f"{hal.info.name} rig, period {cfg.loop.period_s * 1e3:g} ms ({mode}), reference {system.loop.reference.name}"]
+    lines = [f"{hal.info.name} rig, period {cfg.loop.period_s * 1e3:g} ms ({mode}), "
+             f"reference {system.loop.reference.name}"]
     if model is not None:
         lines.append(f"model {model.name} ({model.stability_text()})")
     lines.append(f"gains Kp={g.kp:g} Ki={g.ki:g} Kd={g.kd:g}, {gains.origin}")
