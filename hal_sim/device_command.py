@@ -21,6 +21,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ufmd.parser import positive_number
+
 #: How often the command looks whether the device's thread is still well.
 _CHECK_S = 0.2
 
@@ -39,14 +41,20 @@ def register(subparsers: Any) -> None:
         "--interface", default="virtual", help="python-can interface (default: virtual, this process only)"
     )
     can.add_argument("--channel", default="ufm", help="python-can channel (default: ufm)")
-    can.add_argument("--node-id", type=int, default=1, help="the node id, 1..127 (default: 1)")
+    can.add_argument("--node-id", type=_node_id, default=1, help="the node id, 1..127 (default: 1)")
     can.set_defaults(handler=_run_can)
     for link in (serial, can):
         link.add_argument("--config", type=Path, help="TOML file with a [device] table (DeviceConfig)")
         link.add_argument("--lockstep", action="store_true", help="step the rig once per read (virtual-time daemons)")
-        link.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: at a signal)")
+        link.add_argument("--duration", type=positive_number, metavar="S", help="stop after S seconds (default: at a signal)")
         link.add_argument("--fifo-priority", type=int, default=0, metavar="P",
                           help="run the device's thread under SCHED_FIFO P (as hardware: host load cannot slow it)")
+
+
+def _node_id(text: str) -> int:
+    if not (text.isdigit() and 1 <= int(text) <= 127):
+        raise argparse.ArgumentTypeError(f"'{text}': expected a CAN node id 1..127")
+    return int(text)
 
 
 def _device_config(args: argparse.Namespace) -> Any:

@@ -122,6 +122,8 @@ CASES = (
          r"population = 1"),
     Case("sim-device with a Latin-1 configuration", ("sim-device", "serial", "--config", "{dir}/latin1.toml"), 2,
          r"latin1\.toml: line 1"),
+    Case("sim-device with a CAN node id out of range", ("sim-device", "can", "--node-id", "500"), 2,
+         r"'500': expected a CAN node id 1\.\.127"),
     Case("Ctrl-C in identify", ("identify", "{dir}/run.csv", "--input", "u_volts", "--output", "y_rad", "--progress",
                                 "--out", "{dir}/ident"), 130, r"interrupted \(Ctrl-C\): .*ident is as it was",
          signal.SIGINT, r"\[#*-+\] \d+/\d+", "ident"),
