@@ -8,9 +8,11 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from daemon_process import REPO, running_daemon, wait_for
-from ufmd.messages import gains_map
-from ufmd.pid import PAPER_FPA_GAINS, PidGains
+from ufmd.messages import MessageError, gains_map, parse_gains_reset
+from ufmd.pid import PAPER_FPA_GAINS, GainBounds, PidGains
 
 
 def ufmd_client(*args: str) -> subprocess.CompletedProcess:
@@ -48,3 +50,14 @@ def test_gains_reset_returns_to_the_configured_gains_now_and_at_the_next_start(t
     resets = [record for record in audit if record["key"].endswith("/gains/reset")]
     assert len(resets) == 1 and resets[0]["result"] == "accepted" and resets[0]["new"] == gains_map(PAPER_FPA_GAINS)
     assert resets[0]["old"] == gains_map(PidGains(5.0, 4.0, 0.6))
+
+
+def test_a_reset_is_judged_as_a_set_request_for_the_configured_gains():
+    bounds = GainBounds()
+    request = parse_gains_reset({"v": 1, "requester": "carol"}, PAPER_FPA_GAINS, bounds)
+    assert request.gains == PAPER_FPA_GAINS and request.reset and request.requester == "carol"
+    assert parse_gains_reset(None, PAPER_FPA_GAINS, bounds).gains == PAPER_FPA_GAINS
+    with pytest.raises(MessageError, match="unknown field"):
+        parse_gains_reset({"v": 1, "kp": 5.0}, PAPER_FPA_GAINS, bounds)
+    with pytest.raises(MessageError, match=r"kp = 50.0 outside the allowed \[2, 7\]"):
+        parse_gains_reset(None, PidGains(50.0, 4.0, 0.4), bounds)
