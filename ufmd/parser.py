@@ -62,6 +62,7 @@ SUBCOMMANDS: dict[str, Subcommand] = {
     "sim-device": Subcommand("hal_sim.device_command", "run an emulated DAQ board (serial pty or CAN)"),
 }
 
+
 class Parser(argparse.ArgumentParser):
     """Every parser of the tree: `--version` and `--debug` everywhere, errors in one line."""
 
@@ -133,7 +134,8 @@ def _parser(chosen: str | None = None) -> argparse.ArgumentParser:
     run.add_argument("--sim", action="store_true", help="use the simulated rig whatever the configuration says")
     run.add_argument("--duration", type=positive_number, metavar="S", help="stop after S seconds (of loop time)")
     run.add_argument("--virtual-time", action="store_true", help="run as fast as possible in simulated time")
-    run.add_argument("--listen", action="append", type=endpoint, metavar="ENDPOINT", help="Zenoh endpoint to listen on (repeatable)")
+    run.add_argument("--listen", action="append", type=endpoint, metavar="ENDPOINT",
+                     help="Zenoh endpoint to listen on (repeatable)")
     run.add_argument("--no-bus", action="store_true", help="run without the Zenoh interface")
     run.add_argument("--state-dir", metavar="DIR", help="where the gains, the audit log and the run record are kept")
     run.add_argument("--autostart", action="store_true",
