@@ -16,6 +16,7 @@ import contextlib
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -37,11 +38,13 @@ LOG_LINE = re.compile(r"(DEBUG|INFO|WARNING|ERROR|CRITICAL) [\w.]+: ")
 @dataclass(frozen=True)
 class Case:
     what: str  # the misuse, in words
-    args: tuple[str, ...]  # ufmd's arguments; {dir} is the cases' folder, {daemon} the daemon's endpoint
+    args: tuple[str, ...]  # ufmd's arguments: {dir} the cases' folder, {daemon} the daemon's endpoint,
+    # {silent} that of a listener that never answers, {free} a free port
     exit_status: int  # what it must exit with
     says: str = ""  # a regular expression its output must match: the thing it names, or the fix
     signal: int = 0  # sent to the case's process group once `when` is seen
-    when: str = ""  # a regular expression on its output, or "child": once it has started a child process
+    when: str = ""  # a regular expression on its output; "child": once it has started a child process;
+    # "connected": once it has connected to {silent}
     leaves_no: str = ""  # a path under {dir} that must not exist afterwards (no half-written output)
 
 
@@ -51,6 +54,7 @@ class Outcome:
     exit_status: int
     output: str  # stdout and stderr, interleaved as they came
     signalled_at: int = 0  # how much of `output` had come when the signal was sent
+    after_signal_s: float = 0.0  # from the signal to the exit
 
     @property
     def first_line(self) -> str:
@@ -74,7 +78,7 @@ CASES = (
     Case("no daemon at the endpoint", ("status", "--connect", "tcp/127.0.0.1:{free}", "--timeout", "1"), 3,
          r"no daemon answers at .*--connect"),
     Case("a rig id the daemon does not serve", ("gains", "get", "--connect", "{daemon}", "--rig", "rig9",
-                                                 "--timeout", "0.5"), 3, r"--rig"),
+                                                 "--timeout", "30"), 3, r"serves ufm/rig9/gains: another rig id\? \(--rig"),
     Case("gains set with one gain of three", ("gains", "set", "--kp", "5"), 2, r"missing ki, kd"),
     Case("gains set with a gain that is not finite", ("gains", "set", "--kp", "nan", "--ki", "1", "--kd", "1"), 2,
          r"kp = nan"),
@@ -138,15 +142,26 @@ CASES = (
     Case("SIGTERM while run starts its bus", ("run", "--sim", "--listen", "tcp/127.0.0.1:{free}", "--state-dir",
                                               "{dir}/s-term"), 143, r"SIGTERM before the loop started; nothing was run",
          signal.SIGTERM, "child"),
+    Case("Ctrl-C while connecting to something that is not a daemon", ("status", "--connect", "{silent}",
+                                                                      "--timeout", "60"), 130,
+         r"^ufmd: interrupted \(Ctrl-C\)$", signal.SIGINT, "connected"),
     Case("Ctrl-C in watch", ("watch", "--connect", "{daemon}"), 130, r"interrupted \(Ctrl-C\)", signal.SIGINT,
          r"samples/s"),
 )
 
 
+@dataclass(frozen=True)
+class Fixtures:
+    folder: Path  # the files the cases read and write
+    daemon: str  # the endpoint of a daemon RUNNING on the simulated rig
+    silent: str  # the endpoint of a listener that accepts connections and never answers
+    connected: threading.Event  # set once something connected to it
+
+
 @contextlib.contextmanager
-def fixtures() -> Iterator[tuple[Path, str]]:
-    """The cases' folder and the endpoint of the daemon they may ask, for as long as they run."""
-    with tempfile.TemporaryDirectory(prefix="ufmd-misuse-") as tmp:
+def fixtures() -> Iterator[Fixtures]:
+    """What the cases need, for as long as they run."""
+    with tempfile.TemporaryDirectory(prefix="ufmd-misuse-") as tmp, socket.socket() as listener:
         folder = Path(tmp)
         (folder / "latin1.toml").write_bytes("# réglage\n[gains]\nkp = 6.0\n".encode("latin-1"))
         (folder / "six.toml").write_text("[gains]\nkp = 'six'\n")
@@ -156,36 +171,51 @@ def fixtures() -> Iterator[tuple[Path, str]]:
                                    "--record", str(folder / "run.csv")], capture_output=True, text=True, cwd=REPO,
                                   timeout=CASE_TIMEOUT_S)
         assert recorded.returncode == 0, recorded.stderr
+        listener.bind(("127.0.0.1", 0))
+        listener.listen()
+        connected = threading.Event()
+        threading.Thread(target=_accept, args=(listener, connected), daemon=True).start()
         with running_daemon(folder) as daemon:
-            yield folder, daemon.endpoint
+            yield Fixtures(folder, daemon.endpoint, f"tcp/127.0.0.1:{listener.getsockname()[1]}", connected)
 
 
-def run_case(case: Case, folder: Path, daemon: str) -> Outcome:
-    args = [a.format(dir=folder, daemon=daemon, free=free_port()) for a in case.args]
+def _accept(listener: socket.socket, connected: threading.Event) -> None:
+    """Take connections and say nothing, until the listener is closed."""
+    peers = []
+    with contextlib.suppress(OSError):
+        while True:
+            peers.append(listener.accept()[0])
+            connected.set()
+
+
+def run_case(case: Case, fx: Fixtures) -> Outcome:
+    args = [a.format(dir=fx.folder, daemon=fx.daemon, silent=fx.silent, free=free_port()) for a in case.args]
     proc = subprocess.Popen([sys.executable, "-m", "ufmd", *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True, cwd=REPO, start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     output: list[str] = []
-    signalled_at = 0
+    signalled_at, signalled_s = 0, time.monotonic()
     reader = threading.Thread(target=lambda: output.extend(iter(proc.stdout.readline, "")), daemon=True)
     reader.start()
     try:
         if case.signal:
-            signalled_at = _signal_when(proc, case, output)
+            signalled_at = _signal_when(proc, case, output, fx)
+            signalled_s = time.monotonic()
         proc.wait(CASE_TIMEOUT_S)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
         reader.join(10)
-    return Outcome(case, proc.returncode, "".join(output), signalled_at)
+    return Outcome(case, proc.returncode, "".join(output), signalled_at, time.monotonic() - signalled_s)
 
 
-def _signal_when(proc: subprocess.Popen, case: Case, output: list[str]) -> int:
+def _signal_when(proc: subprocess.Popen, case: Case, output: list[str], fx: Fixtures) -> int:
     """Send the case's signal once its moment comes; how much output had come by then."""
     deadline = time.monotonic() + CASE_TIMEOUT_S
     while time.monotonic() < deadline and proc.poll() is None:
         seen = "".join(output)
-        if case.when == "child" and _children(proc.pid) or case.when != "child" and re.search(case.when, seen):
+        if {"child": lambda: bool(_children(proc.pid)), "connected": fx.connected.is_set}.get(
+                case.when, lambda: bool(re.search(case.when, seen)))():
             os.killpg(proc.pid, case.signal)
             return len(seen)
         time.sleep(0.005)
@@ -199,9 +229,9 @@ def _children(pid: int) -> list[str]:
         return []
 
 
-def run_all(folder: Path, daemon: str, workers: int = 4) -> list[Outcome]:
+def run_all(fx: Fixtures, workers: int = 4) -> list[Outcome]:
     with concurrent.futures.ThreadPoolExecutor(workers) as pool:
-        return list(pool.map(lambda case: run_case(case, folder, daemon), CASES))
+        return list(pool.map(lambda case: run_case(case, fx), CASES))
 
 
 def table(outcomes: list[Outcome]) -> str:
@@ -215,9 +245,9 @@ def table(outcomes: list[Outcome]) -> str:
 
 def main() -> None:
     started = time.monotonic()
-    with fixtures() as (folder, daemon):
-        outcomes = run_all(folder, daemon)
-        print(table(outcomes).replace(str(folder), "$DIR"))
+    with fixtures() as fx:
+        outcomes = run_all(fx)
+        print(table(outcomes).replace(str(fx.folder), "$DIR"))
     tracebacks = sum(o.traceback for o in outcomes)
     print(f"\n{len(outcomes)} cases in {time.monotonic() - started:.1f} s, {tracebacks} traceback(s); "
           f"python {sys.version.split()[0]}")

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import getpass
 import socket
-from typing import Any
+import threading
+import time
+from typing import Any, Callable, TypeVar
 
 import zenoh
 
@@ -18,12 +20,37 @@ from ufmd.bus_config import DEFAULT_ENDPOINT, Keys
 from ufmd.pid import PidGains
 
 
+T = TypeVar("T")
+
+
 class ClientError(RuntimeError):
     """No answer, or an answer that is not a message."""
 
 
 def default_requester() -> str:
     return f"{getpass.getuser()}@{socket.gethostname()}"
+
+
+def interruptible(call: Callable[[], T]) -> T:
+    """`call()` on a helper thread, waited for in short steps: Zenoh's blocking calls (opening a
+    session, waiting for a reply) hold off Python's signal handlers, so that Ctrl-C would wait
+    for them to time out; here it ends the wait at once (the helper is left to the exit)."""
+    outcome: list[Any] = []
+
+    def run() -> None:
+        try:
+            outcome.append((True, call()))
+        except BaseException as exc:  # handed over to the caller's thread as it is
+            outcome.append((False, exc))
+
+    helper = threading.Thread(target=run, name="ufmd-zenoh-call", daemon=True)
+    helper.start()
+    while helper.is_alive():
+        helper.join(0.05)
+    ok, value = outcome[0]
+    if not ok:
+        raise value
+    return value
 
 
 def _connect_failure(connect: tuple[str, ...], reason: str) -> str:
@@ -45,7 +72,8 @@ class Client:
         self.timeout_s = timeout_s
         self.endpoints = connect
         try:
-            self.session = zenoh.open(session_config("client", connect=connect, config_file=zenoh_config))
+            config = session_config("client", connect=connect, config_file=zenoh_config)
+            self.session = interruptible(lambda: zenoh.open(config))
         except ValueError as exc:  # the configuration file
             raise ClientError(str(exc)) from None
         except Exception as exc:  # zenoh.ZError for every reason: refused, TLS, bad config
@@ -62,14 +90,21 @@ class Client:
 
     def ask(self, key: str, payload: bytes | None = None) -> dict[str, Any]:
         """The first reply to a query on `key`, decoded."""
-        replies = self.session.get(key, payload=payload, timeout=self.timeout_s)
-        for reply in replies:
+        def first_reply() -> zenoh.Reply | None:
+            return next(iter(self.session.get(key, payload=payload, timeout=self.timeout_s)), None)
+
+        asked_s = time.monotonic()
+        reply = interruptible(first_reply)
+        if reply is not None:
             if reply.ok is None:
                 raise ClientError(f"{key}: error reply: {reply.err.payload.to_bytes()!r}")
             message, _ = messages.decode(reply.ok.payload.to_bytes(), max_bytes=1 << 24)
             return message
-        raise ClientError(f"{key}: no reply within {self.timeout_s:g} s from {', '.join(self.endpoints)} (another "
-                          "rig id? --rig names it; a busy daemon? --timeout waits longer)")
+        where = ", ".join(self.endpoints)
+        if time.monotonic() - asked_s < self.timeout_s / 2:  # Zenoh found nothing that serves the key
+            raise ClientError(f"nothing at {where} serves {key}: another rig id? (--rig names it)")
+        raise ClientError(f"{key}: no reply within {self.timeout_s:g} s from {where}: a busy daemon? "
+                          "(--timeout waits longer)")
 
     def gains(self) -> dict[str, Any]:
         return self.ask(self.keys.gains)
