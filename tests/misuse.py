@@ -78,7 +78,7 @@ CASES = (
     Case("no daemon at the endpoint", ("status", "--connect", "tcp/127.0.0.1:{free}", "--timeout", "1"), 3,
          r"no daemon answers at .*--connect"),
     Case("a rig id the daemon does not serve", ("gains", "get", "--connect", "{daemon}", "--rig", "rig9",
-                                                 "--timeout", "30"), 3, r"serves ufm/rig9/gains: another rig id\? \(--rig"),
+                                                 "--timeout", "30"), 3, r"ufm/rig9/gains: no reply from .*another rig id\? --rig"),
     Case("gains set with one gain of three", ("gains", "set", "--kp", "5"), 2, r"missing ki, kd"),
     Case("gains set with a gain that is not finite", ("gains", "set", "--kp", "nan", "--ki", "1", "--kd", "1"), 2,
          r"kp = nan"),

@@ -102,7 +102,8 @@ class Client:
             return message
         where = ", ".join(self.endpoints)
         if time.monotonic() - asked_s < self.timeout_s / 2:  # Zenoh found nothing that serves the key
-            raise ClientError(f"nothing at {where} serves {key}: another rig id? (--rig names it)")
+            raise ClientError(f"{key}: no reply from {where}: nothing there serves it (another rig id? --rig names "
+                              "it), or access control denies it to you")
         raise ClientError(f"{key}: no reply within {self.timeout_s:g} s from {where}: a busy daemon? "
                           "(--timeout waits longer)")
 
