@@ -17,12 +17,15 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import queue
 import socket
 import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -92,10 +95,23 @@ def start_daemon(state: Path, duration_s: float, notify: str) -> tuple[subproces
     return proc, endpoint
 
 
-def wait_ready(sock: socket.socket, timeout_s: float = 30.0) -> None:
-    sock.settimeout(timeout_s)
-    while b"READY=1" not in sock.recv(4096):
-        pass
+class Notifications:
+    """Reads the daemons' sd_notify datagrams as systemd does, all the time: a notify socket
+    nobody reads fills (net.unix.max_dgram_qlen datagrams) and then blocks the daemon's sender."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.received: queue.Queue[bytes] = queue.Queue()
+        threading.Thread(target=self._read, args=(sock,), daemon=True).start()
+
+    def _read(self, sock: socket.socket) -> None:
+        with contextlib.suppress(OSError):
+            while True:
+                self.received.put(sock.recv(4096))
+
+    def wait_ready(self, timeout_s: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while b"READY=1" not in self.received.get(timeout=max(0.0, deadline - time.monotonic())):
+            pass
 
 
 def kib(pid: int, key: str) -> int:
@@ -118,12 +134,13 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp, socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as sock:
         notify = str(Path(tmp) / "notify")
         sock.bind(notify)
+        notifications = Notifications(sock)
         ready = []
         for i in range(n):
             started = time.perf_counter()
             proc, endpoint = start_daemon(Path(tmp) / f"state{i}", 60.0, notify)
             try:
-                wait_ready(sock)
+                notifications.wait_ready()
                 ready.append(time.perf_counter() - started)
                 if i == 0:
                     times = whole_commands(endpoint, n)
@@ -134,12 +151,12 @@ def main() -> None:
                         print(f"| {name} | {seconds:.3f} s | {seconds - floor:+.3f} s |")
             finally:
                 proc.terminate()
-                proc.wait(30)
+                proc.wait(60)
         print(f"exec -> READY=1, ufmd run --sim: {statistics.median(ready):.3f} s (range {min(ready):.3f}-{max(ready):.3f})")
         for duration in (10.0, 86400.0):
             proc, _ = start_daemon(Path(tmp) / f"mem{duration:g}", duration, notify)
             try:
-                wait_ready(sock)
+                notifications.wait_ready()
                 time.sleep(3.0)
                 children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
                 bus = int(children[0])
@@ -149,7 +166,7 @@ def main() -> None:
                       f"together {control_rss + bus_rss:.1f} MiB")
             finally:
                 proc.terminate()
-                proc.wait(30)
+                proc.wait(60)
 
 
 if __name__ == "__main__":
