@@ -1,5 +1,5 @@
 """The firmware of an emulated DAQ board, whatever its link: it answers the messages of
-drivers.messages from the simulated rig (hal_sim.simhal: the same ARX plant, flexible mode,
+ufmd.protocol.messages from the simulated rig (hal_sim.simhal: the same ARX plant, flexible mode,
 disturbance, DAC and sensors as `ufmd run --sim`), and keeps the device-side watchdog.
 
 The rig's clock is either the wall clock ("wall": the plant runs on in real time, as the real
@@ -16,7 +16,9 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Literal
 
-from drivers.facts import (
+from hal_sim.simhal import SimHal, SimRigConfig
+from ufmd.hal import STATUS_ACCEL_SATURATED
+from ufmd.protocol.facts import (
     ACCEL_CODE_MAX,
     ACCEL_CODE_MIN,
     DEV_ACCEL_SATURATED,
@@ -26,11 +28,10 @@ from drivers.facts import (
     DEV_WATCHDOG_TRIPPED,
     PROTOCOL_VERSION,
     DeviceFacts,
+    dac_problems,
 )
-from drivers.messages import SEQ_MODULUS, Command, Hello, HelloReply, Message, ReadRequest, SampleReply, Safe
-from drivers.scaling import Scaling
-from hal_sim.simhal import SimHal, SimRigConfig
-from ufmd.hal import STATUS_ACCEL_SATURATED
+from ufmd.protocol.messages import SEQ_MODULUS, Command, Hello, HelloReply, Message, ReadRequest, SampleReply, Safe
+from ufmd.protocol.scaling import Scaling
 
 DeviceClock = Literal["wall", "lockstep"]
 _US_MASK = 0xFFFFFFFF
@@ -55,13 +56,12 @@ class DeviceConfig:
             raise ValueError(f"encoder_bits = {self.encoder_bits}: expected 2..32")
         if not 0 <= self.encoder_start_count < 2**self.encoder_bits:
             raise ValueError(f"encoder_start_count = {self.encoder_start_count}: expected 0 .. 2**encoder_bits - 1")
-        if self.rig.dac_bits > 16:
-            raise ValueError(f"rig.dac_bits = {self.rig.dac_bits}: the protocols carry at most 16-bit DAC codes")
-        lo, hi = self.rig.dac_range_volts
-        if not (-32.768 <= lo and hi <= 32.767):
-            raise ValueError(f"rig.dac_range_volts = {self.rig.dac_range_volts}: the protocols carry ±32.767 V")
+        problems = dac_problems(self.rig.dac_bits, self.rig.dac_range_volts)
+        if problems:
+            raise ValueError("rig: " + "; ".join(problems))
 
     def facts(self) -> DeviceFacts:
+        """What the board says of itself in its handshake: its rig's hardware, safe at 0 V."""
         rig = self.rig
         lo, hi = rig.dac_range_volts
         partial = DeviceFacts(
@@ -86,15 +86,16 @@ class EmulatedDaq:
         self.scaling = Scaling(self.facts)
         self._clock_s = clock_s
         self._started_s = clock_s()
-        rig_time = None if config.clock == "lockstep" else self._elapsed_s
-        self.rig = SimHal(config.rig, config.period_s, rig_time)
+        self.rig = SimHal(config.rig, config.period_s)
         self.rig.open()
+        self._rig_reads = 0
         self._counter_mask = (1 << config.encoder_bits) - 1
         self.configured = False
         self.watchdog_ms = 0
         self.last_output_seq = 0
         self.driving = False
         self._watchdog_deadline_s = math.inf
+        self.tripped = False  # a watchdog trip holds the output safe until SAFE or HELLO
         self._latched = 0  # status bits reported once, in the next sample
         self.reads = 0
         self.commands = 0
@@ -105,12 +106,20 @@ class EmulatedDaq:
     def _elapsed_s(self) -> float:
         return self._clock_s() - self._started_s
 
+    def _rig_time_s(self) -> float:
+        """The time the rig runs to at this read: one model sample per read in lockstep, else now."""
+        if self.config.clock == "lockstep":
+            return self._rig_reads * self.config.period_s
+        return self._elapsed_s()
+
     @property
     def output_is_safe(self) -> bool:
+        """The output is forced safe (what the OUTPUT_SAFE bit reports)."""
         return self.rig.output_is_safe
 
     @property
     def applied_volts(self) -> float:
+        """What the motor sees now."""
         return self.rig.applied_volts
 
     # -- messages ----------------------------------------------------------------------------
@@ -139,16 +148,20 @@ class EmulatedDaq:
         self.configured = hello.protocol_version == PROTOCOL_VERSION
         self.watchdog_ms = max(1, hello.watchdog_ms)
         self.last_output_seq = 0
+        self.tripped = False
         self._latched = 0
         counts = self._counts(self.rig.hub_angle_rad)
         return HelloReply(PROTOCOL_VERSION, self.watchdog_ms, self.facts, counts, self._time_us(self._elapsed_s()))
 
     def _sample(self, seq: int) -> SampleReply:
+        """OUTPUT_SAFE says the output was forced safe (power-up, HELLO, SAFE, the watchdog, a
+        rejected COMMAND), not that it is at the safe code: a COMMAND of that code clears it."""
         self.reads += 1
         if not self.configured:
-            return SampleReply(seq, self.last_output_seq, DEV_NOT_CONFIGURED | DEV_OUTPUT_SAFE, 0, 0, 0)
-        sample = self.rig.read()
-        status = self._latched
+            return SampleReply(seq, 0, DEV_NOT_CONFIGURED | DEV_OUTPUT_SAFE, 0, 0, 0)
+        sample = self.rig.read(self._rig_time_s())
+        self._rig_reads += 1
+        status = self._latched | (DEV_WATCHDOG_TRIPPED if self.tripped else 0)
         self._latched = 0
         if self.rig.output_is_safe:
             status |= DEV_OUTPUT_SAFE
@@ -162,7 +175,10 @@ class EmulatedDaq:
         )
 
     def _command(self, command: Command) -> None:
-        if not self.configured:
+        """Drive the DAC, or ignore the frame (unconfigured, or a watchdog trip not yet cleared:
+        a stale command of a host that stalled must not drive again), or reject it (a code
+        beyond the DAC's: RX_ERROR, output safe). Only an applied frame advances command_seq."""
+        if not self.configured or self.tripped:
             return
         if not 0 <= command.dac_code <= self.scaling.dac_max_code:
             self.reject_frame()
@@ -178,6 +194,7 @@ class EmulatedDaq:
         if not self.configured:
             return
         self._go_safe()
+        self.tripped = False
         self.safes += 1
         self.last_output_seq = seq % SEQ_MODULUS
 
@@ -195,7 +212,7 @@ class EmulatedDaq:
             return remaining_s
         self._go_safe()
         self.watchdog_trips += 1
-        self._latched |= DEV_WATCHDOG_TRIPPED
+        self.tripped = True
         return math.inf
 
     # -- sensors -----------------------------------------------------------------------------

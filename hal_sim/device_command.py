@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 import signal
 import sys
 import threading
@@ -21,7 +22,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ufmd.parser import positive_number
+from ufmd.options import positive_number
 
 #: How often the command looks whether the device's thread is still well.
 _CHECK_S = 0.2
@@ -59,13 +60,12 @@ def _node_id(text: str) -> int:
 
 def _device_config(args: argparse.Namespace) -> Any:
     from hal_sim.daq_device import DeviceConfig
-    from ufmd.config import toml_tables
-    from ufmd.textfile import read_text
+    from ufmd.textfile import read_text, toml_tables
     from ufmd.typed import ConfigError, build
 
     config = DeviceConfig()
     if args.config is not None:
-        data = toml_tables(read_text(args.config, ConfigError), str(args.config))
+        data = toml_tables(read_text(args.config, ConfigError), str(args.config), ConfigError)
         unknown = sorted(set(data) - {"device"})
         if unknown:
             raise ConfigError(f"{args.config}: unknown section(s) [{'], ['.join(unknown)}]; known: [device]")
@@ -85,7 +85,7 @@ def _run_serial(args: argparse.Namespace) -> int:
     with board.start(args.fifo_priority) as device:
         link = f" (link {args.link})" if args.link else ""
         print(f"ufmd sim-device: serial DAQ on {device.port}{link}, clock {device.daq.config.clock}", flush=True)
-        return _serve(device, args.duration)
+        return _serve(device, args.duration, args.fifo_priority)
 
 
 def _run_can(args: argparse.Namespace) -> int:
@@ -104,11 +104,13 @@ def _run_can(args: argparse.Namespace) -> int:
                 file=sys.stderr,
                 flush=True,
             )
-        return _serve(device, args.duration)
+        return _serve(device, args.duration, args.fifo_priority)
 
 
-def _serve(device: Any, duration_s: float | None) -> int:
+def _serve(device: Any, duration_s: float | None, fifo_priority: int) -> int:
     """Run until a signal, the duration, or a failure of the device's thread."""
+    if fifo_priority:
+        _watch_under_fifo()
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     end_s = math.inf if duration_s is None else time.monotonic() + duration_s
@@ -129,3 +131,13 @@ def _serve(device: Any, duration_s: float | None) -> int:
         print(f"ufmd sim-device: error: the device failed: {device.error!r}", file=sys.stderr)
         return 1
     return 0
+
+
+def _watch_under_fifo() -> None:
+    """This thread takes the GIL at every check; preempted by a busy neighbour while it holds
+    it, it would hold up the device's SCHED_FIFO thread behind it. SCHED_FIFO 1 (below the
+    device's thread) keeps normal-priority processes from preempting it."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(1))
+    except OSError as exc:
+        print(f"ufmd sim-device: note: SCHED_FIFO 1 refused for the watching thread ({exc.strerror})", file=sys.stderr)

@@ -14,15 +14,18 @@ import select
 import tty
 from typing import Iterable
 
-from drivers.messages import Message
-from drivers.serial_protocol import FrameError, FrameSplitter, decode, frame, pack, seal
 from hal_sim.daq_device import DeviceConfig
 from hal_sim.device_link import DeviceLink
+from ufmd.protocol.messages import Message
+from ufmd.protocol.serial_frames import FrameError, FrameSplitter, decode, frame, pack, seal
 
 READ_CHUNK_BYTES = 4096
 
 
 class SerialDevice(DeviceLink):
+    """An emulated board on a new pty (`port`), behind the symlink `link_path` if given; `start()`
+    makes it answer."""
+
     def __init__(self, config: DeviceConfig | None = None, link_path: str | None = None) -> None:
         super().__init__(config or DeviceConfig(), "ufmd-serial-device")
         self._master, self._slave = os.openpty()

@@ -146,7 +146,7 @@ CASES = (
                                                                       "--timeout", "60"), 130,
          r"^ufmd: interrupted \(Ctrl-C\)$", signal.SIGINT, "connected"),
     Case("Ctrl-C in watch", ("watch", "--connect", "{daemon}"), 130, r"interrupted \(Ctrl-C\)", signal.SIGINT,
-         r"samples/s"),
+         r" lost, \d+/s"),
 )
 
 
@@ -201,6 +201,8 @@ def run_case(case: Case, fx: Fixtures) -> Outcome:
             signalled_at = _signal_when(proc, case, output, fx)
             signalled_s = time.monotonic()
         proc.wait(CASE_TIMEOUT_S)
+    except subprocess.TimeoutExpired:  # killed below: its outcome says so (status -9)
+        pass
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)

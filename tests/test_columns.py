@@ -42,5 +42,5 @@ def test_watch_fits_80_columns_and_shows_the_gains_when_wider():
     state.add({"seq": 0, "n": 1, "t": [1234.5], "r": [None], "y": [0.1], "u": [-1.25], "accel": [-6.7], "state": [0],
                "gains": {"kp": 6.0, "ki": 4.4613, "kd": 0.5}})
     narrow = _watch_line(state, 100.0, 80)
-    assert len(narrow) < 80 and "0 lost" in narrow and "r=      -" in narrow
+    assert len(narrow) < 80 and "0 lost" in narrow and "r=   -    rad" in narrow
     assert "Kp=6 Ki=4.4613 Kd=0.5" in _watch_line(state, 100.0, 130)

@@ -13,7 +13,7 @@ in the daemon's log too.
 
 Keys, under the prefix (default `ufm/<rig_id>`):
 
-    telemetry       publisher: batches of samples
+    telemetry       publisher: batches of samples, the fields of ufmd.telemetry_schema
     status          queryable, and a publisher every status_interval_s and at each change of state
     gains           queryable: the active gains
     gains/set       queryable: a request to set them (a separate key, so that an access-control
@@ -27,14 +27,11 @@ from __future__ import annotations
 
 import collections
 import itertools
-import json
 import logging
 import os
-import re
 import select
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Callable
 
 import zenoh
@@ -48,6 +45,7 @@ from ufmd.predict import LATE, SKIPPED, Prediction, PredictionWorker
 from ufmd.safety import State
 from ufmd.store import IoWorker
 from ufmd.telemetry import TelemetryRing
+from ufmd.telemetry_schema import FIELDS, TELEMETRY_VERSION
 
 log = logging.getLogger("ufmd.bus")
 
@@ -56,33 +54,6 @@ REPLY_TIMEOUT_S = 5.0  # a request the control loop has not answered by then is 
 PREDICTION_WAIT_S = 1.0  # how long an applied gain set's reply waits for its prediction
 MAX_BATCH = 1000  # samples in one telemetry message at most
 STATE_NAMES = tuple(s.name for s in State)
-
-
-def session_config(
-    mode: str, listen: tuple[str, ...] = (), connect: tuple[str, ...] = (), config_file: str | Path = ""
-) -> zenoh.Config:
-    """A Zenoh configuration with multicast scouting and gossip off and named endpoints.
-
-    With `config_file` (JSON5: TLS, access control), the file's endpoints are used as they are.
-    """
-    if config_file:
-        try:
-            config = zenoh.Config.from_file(str(config_file))
-        except Exception as exc:  # zenoh reports file and parse errors as one exception type
-            raise ValueError(f"{config_file}: not a usable Zenoh configuration: {exc}") from None
-    else:
-        config = zenoh.Config()
-        config.insert_json5("listen/endpoints", json.dumps(list(listen)))
-        config.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    config.insert_json5("mode", json.dumps(mode))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("scouting/gossip/enabled", "false")
-    return config
-
-
-def zenoh_error_text(exc: BaseException) -> str:
-    """Zenoh's error for a person: without the Rust source locations it appends (` at …/tcp.rs:61.`)."""
-    return re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(exc)).strip()
 
 
 class Counters:
@@ -496,13 +467,8 @@ class Bus:
             "period_s": self.period_s,
             "gains": self._gains_by_revision.get(revision, self._active_gains()),
             "gains_revision": revision,
-            "t": batch["t_s"].tolist(),
-            "r": _finite_list(batch["r_rad"]),
-            "y": _finite_list(batch["y_rad"]),
-            "u": batch["u_volts"].tolist(),
-            "accel": _finite_list(batch["accel_mps2"]),
-            "state": states.tolist(),
-            "missed": batch["missed"].tolist(),
+            "telemetry_v": TELEMETRY_VERSION,
+            **{f.wire: _finite_list(batch[f.name]) if f.is_float else batch[f.name].tolist() for f in FIELDS},
             "fault": self.status_snapshot["fault"],
         }
         self._publish(self._telemetry, body, "msgpack")

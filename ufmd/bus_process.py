@@ -20,12 +20,13 @@ from pathlib import Path
 import zenoh
 
 from ufmd import config as config_mod
-from ufmd.bus import Bus, session_config, zenoh_error_text
+from ufmd.bus import Bus
 from ufmd.link import Link, LinkClosed
 from ufmd.pid import PidGains
 from ufmd.predict import PredictionWorker, TripPredictor
 from ufmd.store import IoWorker, StateStore
 from ufmd.telemetry import attach
+from ufmd.zenoh_session import session_config, zenoh_error_text
 
 log = logging.getLogger("ufmd.bus")
 

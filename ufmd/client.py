@@ -15,9 +15,9 @@ from typing import Any, Callable, TypeVar
 import zenoh
 
 from ufmd import messages
-from ufmd.bus import session_config, zenoh_error_text
 from ufmd.bus_config import DEFAULT_ENDPOINT, Keys
 from ufmd.pid import PidGains
+from ufmd.zenoh_session import session_config, zenoh_error_text
 
 
 T = TypeVar("T")

@@ -10,14 +10,15 @@ from pathlib import Path
 from typing import Any
 
 from ufmd.bus_config import DEFAULT_ENDPOINT
-from ufmd.parser import endpoint, positive_number
 from ufmd.client import Client, ClientError
 from ufmd.columns import fit, width_of
-from ufmd.config import ConfigError, toml_tables
 from ufmd.messages import COMMANDS, REFERENCE_FIELDS
+from ufmd.options import endpoint, positive_number
 from ufmd.pid import PidGains
 from ufmd.reference import ReferenceConfig
-from ufmd.textfile import read_text
+from ufmd.telemetry_schema import FIELDS, Field
+from ufmd.textfile import read_text, toml_tables
+from ufmd.typed import ConfigError
 
 EXIT_REJECTED = 1
 EXIT_USAGE = 2
@@ -150,7 +151,7 @@ def _gains_in_file(path: Path) -> dict[str, Any]:
             raise ConfigError(f"{path}: not valid JSON: {exc}") from None
     else:
         try:
-            data = toml_tables(text, str(path))
+            data = toml_tables(text, str(path), ConfigError)
         except ConfigError as exc:
             raise ConfigError(f"{exc} (--from expects TOML with kp, ki, kd, e.g. gains.toml of ufmd tune)") from None
     data = data.get("gains", data) if isinstance(data, dict) else {}
@@ -247,6 +248,9 @@ class _WatchState:
 
 
 STATE_NAMES = ("IDLE", "ARMED", "RUNNING", "FAULT", "STOPPED")
+#: What a narrow terminal keeps of the watched fields (`fit`'s ranks): r, y and u always, then the
+#: loss and rate, the gains, the acceleration; the PID's terms last (the rank of any other field).
+WATCH_RANKS = {"r": 0, "y": 0, "u": 0, "accel": 3}
 
 
 def _watch(args: argparse.Namespace) -> int:
@@ -287,13 +291,16 @@ def _watch_line(state: _WatchState, rate_hz: float, width: int | None = None) ->
     b = state.last
     if not b:
         return "waiting for telemetry..."
-    def last(key: str) -> str:
-        value = b[key][-1]
-        return "-" if value is None else f"{value:+.4f}"
     s = STATE_NAMES[b["state"][-1]] if 0 <= b["state"][-1] < len(STATE_NAMES) else str(b["state"][-1])
+    values = [(WATCH_RANKS.get(f.wire, 4), _watch_value(b, f)) for f in FIELDS if f.watch]
     return fit([
-        (0, f"t={b['t'][-1]:7.2f} s"), (0, f"{s:<7}"), (0, f"r={last('r'):>7}"), (0, f"y={last('y'):>7} rad"),
-        (0, f"u={last('u'):>7} V"), (4, f"accel={last('accel'):>8} m/s^2"),
-        (1, f"| {rate_hz:.0f} samples/s, {state.lost} lost"),
-        (3, f"({state.samples} received)"), (2, f"| {_gains_text(b['gains'])}"),
+        (0, f"t={b['t'][-1]:8.2f} s"), (0, f"{s:<7}"), *values, (1, f"| {state.lost} lost, {rate_hz:.0f}/s"),
+        (5, f"({state.samples} received)"), (2, f"| {_gains_text(b['gains'])}"),
     ], width)
+
+def _watch_value(batch: dict[str, Any], field: Field) -> str:
+    """`key=value unit` for the batch's last sample; "-" where it has none (or the daemon, of an
+    older telemetry version, sends no such field)."""
+    value = batch.get(field.wire, [None])[-1]
+    text = "   -   " if value is None else f"{value:+.4f}" if field.is_float else str(value)
+    return f"{field.wire}={text} {field.unit}".rstrip()

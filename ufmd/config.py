@@ -9,14 +9,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Mapping
 
 from ufmd.bus_config import BusConfig
-from ufmd.textfile import read_text
+from ufmd.textfile import read_text, toml_tables
 from ufmd.typed import ConfigError, build
 
 from ufmd.pid import PAPER_FPA_GAINS, GainBounds, PidConfig, PidGains
@@ -78,14 +77,7 @@ _SECTIONS = ("daemon", "loop", "hal", "gains", "gain_bounds", "pid", "safety", "
 
 
 def parse(text: str, source: str) -> Config:
-    return from_data(toml_tables(text, source), source)
-
-
-def toml_tables(text: str, source: str) -> dict[str, Any]:
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    return from_data(toml_tables(text, source, ConfigError), source)
 
 
 def from_data(data: Mapping[str, Any], source: str) -> Config:
@@ -127,7 +119,7 @@ def load(path: str | Path) -> Config:
 def load_gains_file(path: str | Path) -> PidGains:
     """The [gains] table of a file (a gains file from `ufmd tune`, or a whole configuration)."""
     path = Path(path)
-    data = toml_tables(read_text(path, ConfigError), str(path))
+    data = toml_tables(read_text(path, ConfigError), str(path), ConfigError)
     if "gains" not in data:
         raise ConfigError(f"{path}: no [gains] table")
     return build(PidGains, data["gains"], f"{path}: [gains]")
@@ -148,5 +140,4 @@ def backend_config(config: Config) -> Any:
         cls = backend_class(name)
     except ValueError as exc:
         raise ConfigError(f"{config.source}: [hal] backend = {name!r}: {exc}") from None
-    config_cls = typing.get_type_hints(cls.from_config)["config"]
-    return build(config_cls, config.backend_tables.get(name, {}), f"{config.source}: [{name}]")
+    return build(cls.config_type, config.backend_tables.get(name, {}), f"{config.source}: [{name}]")

@@ -1,8 +1,9 @@
 """The fixed-period control cycle and its clocks.
 
-Each period, in this order (DESIGN.md, "The cycle"): wait for the absolute deadline; read the
-HAL; let the supervisor check the sample; compute r(t) → PID → write (or the safe output);
-record the cycle in the preallocated telemetry ring and statistics; apply what the inbox holds.
+Each period, in this order (docs/architecture.md, "The cycle"): wait for the absolute
+deadline; read the HAL; let the supervisor check the sample; compute r(t) → PID → write (or the
+safe output); record the cycle in the preallocated telemetry ring and statistics; apply what the
+inbox holds.
 Read-to-write is timed as the compute time, the first figure of merit.
 
 Two clocks share one interface: `RealClock` sleeps with clock_nanosleep(CLOCK_MONOTONIC,
@@ -99,7 +100,7 @@ class VirtualClock:
 
 class Timebase:
     """The nominal time of the current cycle, in seconds since the loop started (its grid time,
-    not the wake time): what the simulated rig and the reference follow."""
+    not the wake time), for what reports on the loop from outside its cycle (status, replies)."""
 
     __slots__ = ("now_s",)
 
@@ -220,10 +221,10 @@ class ControlLoop:
         supervisor = self.supervisor
         state_before = supervisor.state
         try:
-            sample = self._sense()
-            r, u = self._act(sample)
+            sample = self._sense(t_s)
+            r, u, computed = self._act(sample)
         except Exception as exc:  # a bug, not the rig: it must fault the loop, never end it
-            sample, r, u = None, math.nan, self._safe_volts
+            sample, r, u, computed = None, math.nan, self._safe_volts, False
             self._fault(f"internal error in the cycle: {type(exc).__name__}: {exc}")
         finished = time.perf_counter_ns()
         y, accel = (sample.hub_angle_rad, sample.tip_accel_mps2) if sample is not None else (math.nan, math.nan)
@@ -232,18 +233,40 @@ class ControlLoop:
         self.stats.record(self._wake_latency_ns, finished - started)
         if supervisor.state is not state_before:
             self._transition()  # before the sample is in the ring: a reader of the ring knows why
-        self.telemetry.push(t_s, r, y, u, accel, supervisor.state, sample is None, self.gains_revision)
+        self._record(t_s, r, y, u, accel, sample is None, computed)
         self.cycle_index += 1
         self.apply_inbox()
         if self.slack is not None:
             self._run_slack()
 
-    def _sense(self) -> Sample | None:
-        """This cycle's sample, checked (None: none came, or the device is gone)."""
+    def _record(self, t_s: float, r: float, y: float, u: float, accel: float, missed: bool, computed: bool) -> None:
+        """The cycle into the telemetry ring: the fields of ufmd.telemetry_schema, set one by one."""
+        row = self.telemetry.row
+        row.t_s = t_s
+        row.r_rad = r
+        row.y_rad = y
+        row.u_volts = u
+        row.accel_mps2 = accel
+        row.state = self.supervisor.state
+        row.missed = missed
+        row.gains_revision = self.gains_revision
+        pid = self.pid
+        if computed:
+            row.p_volts = pid.p_volts
+            row.i_volts = pid.i_volts
+            row.d_volts = pid.d_volts
+            row.saturated = pid.saturated
+        else:
+            row.p_volts = row.i_volts = row.d_volts = math.nan
+            row.saturated = False
+        self.telemetry.push()
+
+    def _sense(self, t_s: float) -> Sample | None:
+        """The sample of the cycle at `t_s`, checked (None: none came, or the device is gone)."""
         if self.hal_lost:
             return None
         try:
-            sample = self.hal.read()
+            sample = self.hal.read(t_s)
         except HalError as exc:
             self._hal_failed(exc, "read")
             return None
@@ -253,17 +276,19 @@ class ControlLoop:
                 self._fault(reason)
         return sample
 
-    def _act(self, sample: Sample | None) -> tuple[float, float]:
-        """The reference and the output of this cycle, written (the safe output unless running)."""
+    def _act(self, sample: Sample | None) -> tuple[float, float, bool]:
+        """The reference and the output of this cycle, written (the safe output unless running),
+        and whether the PID computed this cycle (its terms are then the cycle's)."""
         r = math.nan
+        computed = False
         if self.hal_lost:
-            return r, self._safe_volts
+            return r, self._safe_volts, computed
         if self.supervisor.state is State.RUNNING:
             if sample is None:
                 self.pid.resync()
                 # "hold": the last output again: the device keeps it, and its watchdog is fed
                 if self._hold_on_miss and self._write(self.last_u):
-                    return r, self.last_u
+                    return r, self.last_u, computed
             else:
                 r = self.reference.value((self.cycle_index - self._run_start_cycle) * self.period_s)
                 try:
@@ -271,10 +296,11 @@ class ControlLoop:
                 except NonFiniteInput as exc:
                     self._fault(str(exc))
                 else:
+                    computed = True
                     if self._write(u):
-                        return r, u
+                        return r, u, computed
         self.hal.safe()
-        return r, self._safe_volts
+        return r, self._safe_volts, computed
 
     def _write(self, volts: float) -> bool:
         try:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ufmd import __version__
+from ufmd.options import endpoint, positive_number
 
 EXIT_OK = 0
 EXIT_USAGE = 2  # a bad option, file or value
@@ -167,27 +168,6 @@ def _parser(chosen: str | None = None) -> argparse.ArgumentParser:
         if name not in sub.choices:
             sub.add_parser(name, help=entry.help)  # replaced by the real parser when chosen
     return parser
-
-
-def positive_number(text: str) -> float:
-    """An option's value that must be a finite number > 0 (seconds, mostly)."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not 0 < value < float("inf"):
-        raise argparse.ArgumentTypeError(f"'{text}': expected a number > 0")
-    return value
-
-
-def endpoint(text: str) -> str:
-    """An option's Zenoh endpoint, checked for its form before Zenoh sees it."""
-    from ufmd.bus_config import endpoint as checked
-
-    try:
-        return checked(text)
-    except ValueError as exc:  # argparse would print "invalid endpoint value" without the reason
-        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _cmd_run(args: argparse.Namespace) -> int:

@@ -1,9 +1,11 @@
 """The operator's text files (configurations, gains, models): one error that names the file for
-every reason one cannot be read, a missing file and a stray non-UTF-8 byte alike."""
+every reason one cannot be read, a missing file, a stray non-UTF-8 byte and bad TOML alike."""
 
 from __future__ import annotations
 
+import tomllib
 from pathlib import Path
+from typing import Any
 
 
 def read_text(path: Path, error: type[Exception]) -> str:
@@ -16,3 +18,11 @@ def read_text(path: Path, error: type[Exception]) -> str:
         line = exc.object[:exc.start].count(b"\n") + 1
         raise error(f"{path}: line {line}: byte {exc.object[exc.start]:#04x} is not UTF-8: save the file as UTF-8 "
                     "text") from None
+
+
+def toml_tables(text: str, source: str, error: type[Exception]) -> dict[str, Any]:
+    """The tables of TOML `text` read from `source`, or `error` naming it and what is wrong."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{source}: not valid TOML: {exc}") from None

@@ -1,37 +1,47 @@
 """The rig in closed loop with the PID, for a whole population of gain sets at once.
 
-The same arithmetic as the daemon running on the simulated rig, cycle for cycle: measure
-(encoder quantisation of the hub angle plus the output disturbance) → the supervisor's checks
-that gains can trip (tip accelerometer saturation, through the link's flexible mode; hub angle
-limits; jumps) → the PID law of ufmd.pid.pid_step → the DAC (saturation and quantisation) →
-the ARX plant one sample on, with the input disturbance. A candidate that would fault the
-daemon, or diverges, is marked and its run stops there: gains that trip the rig's supervisor
-are no gains for the rig. (Not modelled: measurement noise, the stuck-encoder and staleness
-checks, which gains cannot trip.)
+The daemon running on the simulated rig, cycle for cycle, from the very step functions the two
+run (numba compiles the function objects; nothing is rewritten here): measure (the hub angle
+plus the output disturbance through the encoder, the tip acceleration through the
+accelerometer's range: ufmd.rig_model) → the supervisor's checks (ufmd.checks.check_sample) →
+the PID law (ufmd.pid.pid_step) → the DAC (ufmd.rig_model) → the ARX plant one sample on, with
+the input disturbance (ufmd.rig_model), and the link's flexible mode (hal_sim.flex.flex_step). A
+candidate that would fault the daemon, or diverges, is marked and its run stops there: gains
+that trip the rig's supervisor are no gains for the rig. (Not modelled: measurement noise, and
+what no gains can cause: the faults the simulated rig injects, lost samples, a late host.)
 
-A population of ten is far too small for numpy to pay for itself step by step, so the time
-loop is compiled with numba, from the very `pid_step` and `flex_step` the daemon and the
-simulated rig run (numba compiles the function objects; nothing is rewritten). Offline tools
-only: the daemon never imports this module.
+A population of ten is far too small for numpy to pay for itself step by step, hence numba.
+Offline tools only: the daemon never imports this module.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
 
 import numba
 import numpy as np
 
 from hal_sim.flex import FlexCoefficients, FlexConfig, flex_coefficients, flex_step
 from hal_sim.simhal import SimRigConfig, model_at_period
+from ufmd import rig_model
 from ufmd.arx import ArxModel
+from ufmd.checks import FAULT_NONE, SafetyConfig, SampleLimits, check_sample, sample_limits
 from ufmd.pid import PidConfig, PidLaw, pid_law, pid_step
 from ufmd.reference import Disturbance, Reference, bang_bang
-from ufmd.safety import SafetyConfig, jump_limit_rad
+from ufmd.rig_model import ArxCoefficients, DacLaw
 
-_pid_step = numba.njit(cache=True)(pid_step)
-_flex_step = numba.njit(cache=True)(flex_step)
+#: The step functions the closed loop compiles in, from the modules the daemon and SimHal run.
+LAWS: tuple[Callable[..., object], ...] = (
+    pid_step, flex_step, check_sample, rig_model.encoder_angle_rad, rig_model.accel_reading,
+    rig_model.dac_output_volts, rig_model.arx_step,
+)
+_pid_step, _flex_step, _check_sample, _encoder_angle_rad, _accel_reading, _dac_output_volts, _arx_step = (
+    numba.njit(cache=True)(law) for law in LAWS
+)
 
 #: A hub angle beyond this (rad) ends a candidate's run: it has diverged.
 DIVERGED_RAD = 1e3
@@ -98,14 +108,10 @@ def simulate(rig: Rig, scenario: Scenario, gains: np.ndarray) -> ClosedLoopRun:
     r = np.array([scenario.reference.value(float(x)) for x in t])
     d_in = np.array([rig.disturbance.input_volts(float(x)) for x in t])
     d_out = np.array([rig.disturbance.output_rad(float(x)) for x in t])
-    lo, hi = rig.dac_range_volts
-    dac_step = (hi - lo) / 2**rig.dac_bits if rig.dac_bits else 0.0
-    counts_per_rad = rig.encoder_counts_per_rev / (2.0 * math.pi) if rig.encoder_counts_per_rev else 0.0
-    resolution = 1.0 / counts_per_rad if counts_per_rad else 0.0
-    limits = np.array([
-        rig.safety.hub_angle_min_rad, rig.safety.hub_angle_max_rad,
-        jump_limit_rad(rig.safety, resolution, scenario.period_s), rig.accel_range_mps2,
-    ])
+    counts = rig.encoder_counts_per_rev
+    limits = sample_limits(rig.safety, math.tau / counts if counts else 0.0,
+                           (-rig.accel_range_mps2, rig.accel_range_mps2))
+    arx = rig_model.arx_coefficients(model)
     p, n = gains.shape[0], len(t)
     y = np.empty((p, n))
     u = np.empty((p, n))
@@ -113,9 +119,10 @@ def simulate(rig: Rig, scenario: Scenario, gains: np.ndarray) -> ClosedLoopRun:
     diverged = np.zeros(p, dtype=np.bool_)
     faulted = np.zeros(p, dtype=np.bool_)
     _run(
-        np.array([-a for a in model.a]), np.array(model.b), model.nk, gains, r, d_in, d_out,
-        pid_law(scenario.pid, scenario.period_s), flex_coefficients(rig.flex, scenario.period_s), limits,
-        counts_per_rad, lo, hi, dac_step, 2**rig.dac_bits - 1, y, u, applied, diverged, faulted,
+        ArxCoefficients(np.array(arx.neg_a), np.array(arx.b), arx.first_u), rig_model.arx_history_lengths(model),
+        gains, t, r, d_in, d_out, pid_law(scenario.pid, scenario.period_s),
+        flex_coefficients(rig.flex, scenario.period_s), limits, counts / (2.0 * math.pi),
+        rig.accel_range_mps2, rig_model.dac_law(rig.dac_range_volts, rig.dac_bits), y, u, applied, diverged, faulted,
     )
     return ClosedLoopRun(t, r, y, u, applied, diverged, faulted)
 
@@ -128,56 +135,60 @@ def _forget_from(k, y, u, applied):  # pragma: no cover - compiled
     applied[k:] = np.nan
 
 
-@numba.njit(cache=True)
-def _run(neg_a, b, nk, gains, r, d_in, d_out, law: PidLaw, flex: FlexCoefficients, limits, counts_per_rad,
-         dac_lo, dac_hi, dac_step, dac_max_code, y_out, u_out, applied_out, diverged, faulted):  # pragma: no cover
-    na, nb = neg_a.shape[0], b.shape[0]
-    first_u = nk - 1
-    angle_lo, angle_hi, max_step, accel_range = limits[0], limits[1], limits[2], limits[3]
-    for p in range(gains.shape[0]):
-        kp, ki, kd = gains[p, 0], gains[p, 1], gains[p, 2]
-        y_hist = np.zeros(na)  # y(k), y(k-1), ...
-        u_hist = np.zeros(nk - 1 + nb)  # u(k), u(k-1), ...
-        integral, derivative, previous_x = 0.0, 0.0, np.nan
-        w, v, theta1, theta2, accel = 0.0, 0.0, 0.0, 0.0, 0.0
-        y = 0.0
-        previous_measured = np.nan
-        for k in range(r.shape[0]):
-            theta = y + d_out[k]
-            measured = round(theta * counts_per_rad) / counts_per_rad if counts_per_rad > 0.0 else theta
-            # The supervisor's checks, in its order: accelerometer, angle limits, jump.
-            if (not abs(accel) < accel_range or not angle_lo <= measured <= angle_hi
-                    or abs(measured - previous_measured) > max_step):
-                faulted[p] = True
-            previous_measured = measured
-            if faulted[p]:
-                _forget_from(k, y_out[p], u_out[p], applied_out[p])
-                break
-            u, integral, derivative, previous_x, _ = _pid_step(
-                law, kp, ki, kd, integral, derivative, previous_x, r[k], measured)
-            if dac_step > 0.0:
-                volts = dac_lo + min(round((u - dac_lo) / dac_step), dac_max_code) * dac_step
-            else:
-                volts = min(max(u, dac_lo), dac_hi)
-            y_out[p, k] = measured
-            u_out[p, k] = u
-            applied_out[p, k] = volts
-            for i in range(u_hist.shape[0] - 1, 0, -1):
-                u_hist[i] = u_hist[i - 1]
-            u_hist[0] = volts + d_in[k]
-            y_next = 0.0
-            for i in range(na):
-                y_next += neg_a[i] * y_hist[i]
-            for j in range(nb):
-                y_next += b[j] * u_hist[first_u + j]
-            for i in range(na - 1, 0, -1):
-                y_hist[i] = y_hist[i - 1]
-            if na > 0:
-                y_hist[0] = y_next
-            y = y_next
-            w, v, accel = _flex_step(flex, w, v, y, theta1, theta2)
-            theta2, theta1 = theta1, y
-            if not abs(y) < DIVERGED_RAD:  # diverged (or NaN): the rest of this run means nothing
-                diverged[p] = True
-                _forget_from(k + 1, y_out[p], u_out[p], applied_out[p])
-                break
+def laws_key(laws: tuple[Callable[..., object], ...]) -> str:
+    """A digest of the files the laws are defined in: their code and the constants they read."""
+    files = sorted({law.__code__.co_filename for law in laws})
+    return hashlib.sha256(b"".join(Path(name).read_bytes() for name in files)).hexdigest()
+
+
+def _compile_run(key: str):  # pragma: no cover - compiled
+    """The population loop, compiled once for each version of the laws it calls.
+
+    numba's cache knows a compiled function by its own file and code, not by the functions it calls
+    from other files (a documented limit of its cache): a check edited in ufmd.checks would reach
+    the tuner only once this file changed. It does know a closure by the values it captures, so
+    the loop captures `key`, the digest of the laws' files: another version of a law is another
+    entry in the cache, compiled afresh.
+    """
+
+    @numba.njit(cache=True)
+    def run(arx: ArxCoefficients, history_lengths, gains, t, r, d_in, d_out, law: PidLaw, flex: FlexCoefficients,
+             limits: SampleLimits, counts_per_rad, accel_range, dac: DacLaw, y_out, u_out, applied_out, diverged,
+             faulted):
+        key  # captured: part of the cache's key for this function (see above)
+        for p in range(gains.shape[0]):
+            kp, ki, kd = gains[p, 0], gains[p, 1], gains[p, 2]
+            y_hist = np.zeros(history_lengths[0])  # y(k), y(k-1), ...
+            u_hist = np.zeros(history_lengths[1])  # u(k), u(k-1), ...
+            integral, derivative, previous_x = 0.0, 0.0, np.nan
+            w, v, theta1, theta2, accel = 0.0, 0.0, 0.0, 0.0, 0.0
+            y = 0.0
+            last_angle, last_t, unchanged, stale = np.nan, np.nan, 0, 0
+            u = 0.0  # the output before the first cycle: the safe value
+            for k in range(r.shape[0]):
+                measured = _encoder_angle_rad(y + d_out[k], counts_per_rad)
+                reading, saturated = _accel_reading(accel, accel_range)
+                fault, last_angle, last_t, unchanged, stale = _check_sample(
+                    limits, last_angle, last_t, unchanged, stale, t[k], measured, reading, False, saturated, u)
+                if fault != FAULT_NONE:
+                    faulted[p] = True
+                    _forget_from(k, y_out[p], u_out[p], applied_out[p])
+                    break
+                u, integral, derivative, previous_x = _pid_step(
+                    law, kp, ki, kd, integral, derivative, previous_x, r[k], measured)[:4]
+                volts = _dac_output_volts(dac, u)
+                y_out[p, k] = measured
+                u_out[p, k] = u
+                applied_out[p, k] = volts
+                y = _arx_step(arx, y_hist, u_hist, volts + d_in[k])
+                w, v, accel = _flex_step(flex, w, v, y, theta1, theta2)
+                theta2, theta1 = theta1, y
+                if not abs(y) < DIVERGED_RAD:  # diverged (or NaN): the rest of this run means nothing
+                    diverged[p] = True
+                    _forget_from(k + 1, y_out[p], u_out[p], applied_out[p])
+                    break
+
+    return run
+
+
+_run = _compile_run(laws_key(LAWS))
