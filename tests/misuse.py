@@ -57,12 +57,12 @@ class Outcome:
     after_signal_s: float = 0.0  # from the signal to the exit
 
     @property
-    def first_line(self) -> str:
-        """The first line that is not a log record (the model's warning, the real-time report),
-        of what came after the signal for a case that sends one."""
-        lines = [line for line in self.output[self.signalled_at:].splitlines()
+    def line(self) -> str:
+        """What it says: its first line that is not a log record (the model's warning, the
+        real-time report); for a case that sends a signal, the line it ends with."""
+        lines = [line.strip() for line in self.output[self.signalled_at:].splitlines()
                  if line.strip() and not LOG_LINE.match(line)]
-        return lines[0].strip().lstrip("\r") if lines else ""
+        return (lines[-1] if self.case.signal else lines[0]) if lines else ""
 
     @property
     def traceback(self) -> bool:
@@ -237,10 +237,10 @@ def run_all(fx: Fixtures, workers: int = 4) -> list[Outcome]:
 
 
 def table(outcomes: list[Outcome]) -> str:
-    rows = ["| # | misuse | first line it prints (after the signal, if one is sent) | exit status |",
+    rows = ["| # | misuse | first line it prints (with a signal: the line it ends with) | exit status |",
             "|---|---|---|---|"]
     for number, o in enumerate(outcomes, 1):
-        line = o.first_line.replace("|", "\\|")
+        line = o.line.replace("|", "\\|")
         rows.append(f"| {number} | {o.case.what} | `{line}` | {o.exit_status}{' (traceback!)' if o.traceback else ''} |")
     return "\n".join(rows)
 

@@ -29,7 +29,7 @@ def test_a_misuse_gets_one_clear_line_and_its_exit_status(outcomes, what):
     case = outcome.case
     assert not outcome.traceback, outcome.output
     assert outcome.exit_status == case.exit_status, outcome.output
-    assert re.search(case.says, outcome.first_line), outcome.output
+    assert re.search(case.says, outcome.line), outcome.output
     if case.signal:
         assert outcome.after_signal_s < AFTER_SIGNAL_S, outcome.output
     if case.leaves_no:

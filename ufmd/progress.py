@@ -8,6 +8,9 @@ from typing import TextIO
 
 
 class ProgressBar:
+    """Used as a context, it ends its line however the work ends (an interrupt, an error), so
+    that what is printed next starts a line of its own."""
+
     WIDTH = 30
 
     def __init__(self, stream: TextIO | None = None, enabled: bool | None = None) -> None:
@@ -15,6 +18,16 @@ class ProgressBar:
         self._stream = stream
         self._enabled = stream.isatty() if enabled is None else enabled
         self._started = time.perf_counter()
+        self._mid_line = False
+
+    def __enter__(self) -> ProgressBar:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._mid_line:
+            self._stream.write("\n")
+            self._stream.flush()
+            self._mid_line = False
 
     def __call__(self, done: int, total: int, label: str) -> None:
         if not self._enabled:
@@ -22,6 +35,7 @@ class ProgressBar:
         filled = round(self.WIDTH * done / total) if total else self.WIDTH
         elapsed = time.perf_counter() - self._started
         self._stream.write(f"\r[{'#' * filled}{'-' * (self.WIDTH - filled)}] {done}/{total} {label:<16} {elapsed:6.1f} s")
-        if done >= total:
+        self._mid_line = done < total
+        if not self._mid_line:
             self._stream.write("\n")
         self._stream.flush()

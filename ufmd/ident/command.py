@@ -120,7 +120,8 @@ def run(args: argparse.Namespace) -> int:
         with staged(args.out) if args.out is not None else contextlib.nullcontext() as folder:
             options = sweep_options(args)
             record = load(args.data, Selection(args.input, args.output, args.var, args.time), args.ts)
-            result = run_sweep(record, options, ProgressBar(enabled=args.progress))
+            with ProgressBar(enabled=args.progress) as progress:
+                result = run_sweep(record, options, progress)
             print(report.terminal_text(result))
             if folder is not None:
                 written = report.write(result, folder)

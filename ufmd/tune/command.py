@@ -96,8 +96,9 @@ def _run(args: argparse.Namespace) -> int:
     with staged(args.out) as folder:
         started = time.perf_counter()
         options = settings.fpa if args.method == "fpa" else settings.csa
-        cost = _with_progress(population_cost(rig, scenario, settings.objective), options, ProgressBar(enabled=args.progress))
-        result = tune(rig, scenario, settings, cost)
+        with ProgressBar(enabled=args.progress) as progress:
+            result = tune(rig, scenario, settings, _with_progress(population_cost(rig, scenario, settings.objective),
+                                                                  options, progress))
         elapsed = time.perf_counter() - started
         baseline = PidGains(*args.baseline) if args.baseline else HEURISTIC_GAINS
         gain_sets = {"heuristic": baseline, "paper FPA": PAPER_FPA_GAINS, f"tuned {args.method.upper()}": result.gains}
