@@ -43,7 +43,7 @@ def test_set_gains_then_telemetry_and_status_show_them_and_a_restart_keeps_them(
         assert status["gains"] == messages.gains_map(new) and status["bus"]["gains_accepted"] == 1
     with running_daemon(tmp_path) as daemon, daemon.client() as client:
         assert client.gains()["gains"] == messages.gains_map(new)
-        assert "gains from" in daemon.output()
+        assert "gains Kp=5 Ki=4 Kd=0.6, persisted: set " in daemon.output() and " by test" in daemon.output()
     audit = [json.loads(line) for line in (tmp_path / "state" / "audit.jsonl").read_text().splitlines()]
     assert audit[0]["result"] == "accepted" and audit[0]["requester"] == "test"
     assert audit[0]["old"] == messages.gains_map(PidGains(6.0, 4.4613, 0.5))
@@ -184,7 +184,7 @@ def test_watch_shows_live_telemetry_with_rates_and_loss(tmp_path):
             capture_output=True, text=True, timeout=30, cwd=REPO,
         )
     assert result.returncode == 0, result.stderr
-    lines = [line for line in result.stdout.splitlines() if "samples/s" in line]
+    lines = [line for line in result.stdout.splitlines() if " lost, " in line]
     assert lines, result.stdout
     assert "RUNNING" in lines[-1] and " 0 lost" in lines[-1] and "Kp=6 Ki=4.4613 Kd=0.5" in lines[-1]
 

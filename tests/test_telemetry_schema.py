@@ -137,7 +137,7 @@ def test_watch_shows_every_watched_field_and_reads_a_batch_of_the_first_version(
     state = _WatchState()
     state.add(_batch({f.wire for f in FIELDS}))
     line = _watch_line(state, 100.0)
-    assert line.startswith("t=     1.00 s RUNNING ")
+    assert line.startswith("t=    1.00 s RUNNING ")
     for f in FIELDS:
         shown = f"{f.wire}={'-1.5000' if f.is_float else '1'} {f.unit}".rstrip()
         assert (shown in line) == f.watch, shown

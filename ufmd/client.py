@@ -8,14 +8,19 @@ from __future__ import annotations
 
 import getpass
 import socket
-from typing import Any
+import threading
+import time
+from typing import Any, Callable, TypeVar
 
 import zenoh
 
 from ufmd import messages
 from ufmd.bus_config import DEFAULT_ENDPOINT, Keys
 from ufmd.pid import PidGains
-from ufmd.zenoh_session import session_config
+from ufmd.zenoh_session import session_config, zenoh_error_text
+
+
+T = TypeVar("T")
 
 
 class ClientError(RuntimeError):
@@ -24,6 +29,35 @@ class ClientError(RuntimeError):
 
 def default_requester() -> str:
     return f"{getpass.getuser()}@{socket.gethostname()}"
+
+
+def interruptible(call: Callable[[], T]) -> T:
+    """`call()` on a helper thread, waited for in short steps: Zenoh's blocking calls (opening a
+    session, waiting for a reply) hold off Python's signal handlers, so that Ctrl-C would wait
+    for them to time out; here it ends the wait at once (the helper is left to the exit)."""
+    outcome: list[Any] = []
+
+    def run() -> None:
+        try:
+            outcome.append((True, call()))
+        except BaseException as exc:  # handed over to the caller's thread as it is
+            outcome.append((False, exc))
+
+    helper = threading.Thread(target=run, name="ufmd-zenoh-call", daemon=True)
+    helper.start()
+    while helper.is_alive():
+        helper.join(0.05)
+    ok, value = outcome[0]
+    if not ok:
+        raise value
+    return value
+
+
+def _connect_failure(connect: tuple[str, ...], reason: str) -> str:
+    where = ", ".join(connect)
+    if reason.startswith("Unable to connect"):
+        return f"no daemon answers at {where}: start one (ufmd run), or name its endpoint with --connect"
+    return f"cannot connect to {where}: {reason}"
 
 
 class Client:
@@ -38,9 +72,12 @@ class Client:
         self.timeout_s = timeout_s
         self.endpoints = connect
         try:
-            self.session = zenoh.open(session_config("client", connect=connect, config_file=zenoh_config))
+            config = session_config("client", connect=connect, config_file=zenoh_config)
+            self.session = interruptible(lambda: zenoh.open(config))
+        except ValueError as exc:  # the configuration file
+            raise ClientError(str(exc)) from None
         except Exception as exc:  # zenoh.ZError for every reason: refused, TLS, bad config
-            raise ClientError(f"cannot connect to {', '.join(connect)}: {str(exc).split('  at ')[0]}") from None
+            raise ClientError(_connect_failure(connect, zenoh_error_text(exc))) from None
 
     def __enter__(self) -> Client:
         return self
@@ -53,13 +90,22 @@ class Client:
 
     def ask(self, key: str, payload: bytes | None = None) -> dict[str, Any]:
         """The first reply to a query on `key`, decoded."""
-        replies = self.session.get(key, payload=payload, timeout=self.timeout_s)
-        for reply in replies:
+        def first_reply() -> zenoh.Reply | None:
+            return next(iter(self.session.get(key, payload=payload, timeout=self.timeout_s)), None)
+
+        asked_s = time.monotonic()
+        reply = interruptible(first_reply)
+        if reply is not None:
             if reply.ok is None:
                 raise ClientError(f"{key}: error reply: {reply.err.payload.to_bytes()!r}")
             message, _ = messages.decode(reply.ok.payload.to_bytes(), max_bytes=1 << 24)
             return message
-        raise ClientError(f"{key}: no reply within {self.timeout_s:g} s from {', '.join(self.endpoints)}")
+        where = ", ".join(self.endpoints)
+        if time.monotonic() - asked_s < self.timeout_s / 2:  # Zenoh found nothing that serves the key
+            raise ClientError(f"{key}: no reply from {where}: nothing there serves it (another rig id? --rig names "
+                              "it), or access control denies it to you")
+        raise ClientError(f"{key}: no reply within {self.timeout_s:g} s from {where}: a busy daemon? "
+                          "(--timeout waits longer)")
 
     def gains(self) -> dict[str, Any]:
         return self.ask(self.keys.gains)
@@ -68,6 +114,10 @@ class Client:
         request = {"v": messages.SCHEMA_VERSION, **messages.gains_map(gains),
                    "requester": requester or default_requester()}
         return self.ask(self.keys.gains_set, messages.encode(request, "msgpack"))
+
+    def reset_gains(self, requester: str | None = None) -> dict[str, Any]:
+        request = {"v": messages.SCHEMA_VERSION, "requester": requester or default_requester()}
+        return self.ask(self.keys.gains_reset, messages.encode(request, "msgpack"))
 
     def status(self) -> dict[str, Any]:
         return self.ask(self.keys.status)

@@ -6,6 +6,7 @@ A module of its own so that a client needs Zenoh and nothing of the daemon's sid
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import zenoh
@@ -31,3 +32,8 @@ def session_config(
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("scouting/gossip/enabled", "false")
     return config
+
+
+def zenoh_error_text(exc: BaseException) -> str:
+    """Zenoh's error for a person: without the Rust source locations it appends (` at …/tcp.rs:61.`)."""
+    return re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(exc)).strip()
