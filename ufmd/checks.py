@@ -35,9 +35,12 @@ class SafetyConfig:
     max_consecutive_overruns: int = 5
     max_late_s: float = 0.2  # a wake this late while running: the arm went without control that long
     miss_policy: MissPolicy = "hold"  # a cycle without a sample: write the last output again, or go safe
-    max_consecutive_misses: int = 5  # cycles in a row without a usable sample
+    # Cycles in a row without a usable sample: 20 is 0.2 s at the shipped 100 Hz, as long as the
+    # host's own budget for a late wake (max_late_s): a sample path that stalls is held as long
+    # as a host that stalls is, no longer (the device's watchdog, 0.25 s, is the backstop).
+    max_consecutive_misses: int = 20
     miss_window_s: float = 1.0  # ... and the share of such cycles in each window of this length
-    max_miss_fraction: float = 0.1
+    max_miss_fraction: float = 0.25
 
     def __post_init__(self) -> None:
         if not self.hub_angle_min_rad < self.hub_angle_max_rad:
