@@ -196,3 +196,20 @@ def test_the_heartbeat_runs_at_its_creators_companion_priority(notify_socket):
     if seen.get("refused"):
         pytest.skip("SCHED_FIFO refused here")
     assert seen["policy"] & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO and seen["priority"] == 2
+
+
+def test_a_socket_nobody_reads_never_blocks_the_sender(notify_socket, caplog):
+    """A full receive queue would block a plain sendto, and with it the daemon's status lines."""
+    notifier = Notifier.from_environ({"NOTIFY_SOCKET": notify_socket.name})
+    done = threading.Event()
+
+    def flood() -> None:
+        for _ in range(10_000):  # far more than a datagram socket's queue holds
+            notifier.send("STATUS=" + "x" * 200)
+        done.set()
+
+    with caplog.at_level(logging.WARNING, logger="ufmd.notify"):
+        threading.Thread(target=flood, daemon=True).start()
+        assert done.wait(30), "the sender blocked on a socket nobody reads"
+    notifier.close()
+    assert len([r for r in caplog.records if "sd_notify" in r.message]) == 1

@@ -50,11 +50,12 @@ class Notifier:
         return self._socket is not None
 
     def send(self, *assignments: str) -> None:
-        """One datagram; a failure is logged once and never stops the daemon."""
+        """One datagram; a failure is logged once and never stops the daemon. Never waits: a
+        socket whose reader has fallen behind drops the datagram (the next one says the same)."""
         if self._socket is None:
             return
         try:
-            self._socket.sendto("\n".join(assignments).encode(), self.address)
+            self._socket.sendto("\n".join(assignments).encode(), socket.MSG_DONTWAIT, self.address)
         except OSError as exc:
             if not self._warned:
                 log.warning("sd_notify to %r failed: %s", self.address, exc)
