@@ -35,6 +35,8 @@ def test_the_example_configurations_parse_and_pick_their_driver(name, backend, c
         ("can", {"ranges": {"dac_range_volts": [10.0, -10.0]}}, r"dac_range_volts = \(10.0, -10.0\): expected \(min, max\)"),
         ("serial", {"port": "/dev/x", "dac_bits": 12}, r"\[serial\]: unknown key\(s\) dac_bits; known: .*ranges"),
         ("serial", {"port": "/dev/x", "ranges": {"dac_bits": 18}}, r"\[serial\]: ranges: dac_bits = 18: the protocols carry 1..16-bit"),
+        ("serial", {"port": "/dev/x", "ranges": {"dac_range_volts": [-10.0, 40.0]}}, r"the protocols carry -32.768 .. 32.767 V"),
+        ("can", {"ranges": {"dac_range_volts": [-40.0, 10.0]}}, r"the protocols carry -32.768 .. 32.767 V"),
     ],
 )
 def test_bad_driver_tables_are_refused_with_where_and_why(backend, table, message):

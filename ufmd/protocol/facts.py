@@ -49,7 +49,7 @@ def dac_problems(dac_bits: int, dac_range_volts: tuple[float, float]) -> list[st
     if not 1 <= dac_bits <= DAC_BITS_MAX:
         out.append(f"dac_bits = {dac_bits}: the protocols carry 1..{DAC_BITS_MAX}-bit DAC codes")
     lo, hi = dac_range_volts
-    if not DAC_MV_MIN <= round(lo * 1000) and round(hi * 1000) <= DAC_MV_MAX:
+    if not (DAC_MV_MIN <= round(lo * 1000) and round(hi * 1000) <= DAC_MV_MAX):
         out.append(
             f"dac_range_volts = {dac_range_volts}: the protocols carry {DAC_MV_MIN / 1000:g} .. {DAC_MV_MAX / 1000:g} V"
         )
