@@ -4,7 +4,7 @@ output is the safe value in that cycle, and the device's output goes safe with n
 cycle run (by the host's SAFE frame, or by the device's watchdog when the link is gone).
 
 A lost or damaged frame is a miss: once, it is counted and the run goes on; every cycle, it is a
-fault once the miss budget ([safety] max_consecutive_misses) is spent. A link that is gone or an
+fault once the miss budget ([safety] max_miss_gap_s) is spent. A link that is gone or an
 encoder that sticks latches by itself.
 """
 
@@ -22,8 +22,8 @@ from hal_sim.link_faults import ALL
 from ufmd.safety import SafetyConfig, State
 
 RUN_IN_CYCLES = 105  # just after the first +0.3 rad step of the bang-bang reference (at 1 s): driven hard
-BUDGET = SafetyConfig().max_consecutive_misses  # lost samples in a row that are a fault
-#: Cycles until one miss every other cycle exceeds the window's share (10 % of 100 cycles at 100 Hz).
+BUDGET = round(SafetyConfig().max_miss_gap_s / 0.01)  # lost samples in a row that are a fault, at 100 Hz
+#: Cycles until one miss every other cycle exceeds the window's share (25 % of 100 cycles at 100 Hz).
 WINDOW_BUDGET_ALTERNATE = 2 * (int(SafetyConfig().max_miss_fraction * SafetyConfig().miss_window_s / 0.01) + 1)
 #: Deadlines far above this machine's worst stalls, so that only the injected faults fault.
 LINK = {"exchange_timeout_s": 0.5, "watchdog_s": 1.0}

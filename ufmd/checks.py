@@ -35,10 +35,10 @@ class SafetyConfig:
     max_consecutive_overruns: int = 5
     max_late_s: float = 0.2  # a wake this late while running: the arm went without control that long
     miss_policy: MissPolicy = "hold"  # a cycle without a sample: write the last output again, or go safe
-    # Cycles in a row without a usable sample: 20 is 0.2 s at the shipped 100 Hz, as long as the
-    # host's own budget for a late wake (max_late_s): a sample path that stalls is held as long
-    # as a host that stalls is, no longer (the device's watchdog, 0.25 s, is the backstop).
-    max_consecutive_misses: int = 20
+    # The longest run of cycles without a usable sample that is held, not a fault: as long as
+    # the budget for a host that stalls (max_late_s), so that the output is held no longer
+    # either way, whatever the period (0.2 s: 20 cycles at 100 Hz, 200 at 1 kHz).
+    max_miss_gap_s: float = 0.2
     miss_window_s: float = 1.0  # ... and the share of such cycles in each window of this length
     max_miss_fraction: float = 0.25
 
@@ -47,10 +47,10 @@ class SafetyConfig:
             raise ValueError("hub_angle_min_rad must be below hub_angle_max_rad")
         if not 0 <= self.reference_margin_rad < 0.5 * (self.hub_angle_max_rad - self.hub_angle_min_rad):
             raise ValueError(f"reference_margin_rad = {self.reference_margin_rad!r}: expected >= 0 and below half the angle range")
-        for name in ("max_hub_speed_rad_s", "stuck_min_volts", "max_late_s", "miss_window_s"):
+        for name in ("max_hub_speed_rad_s", "stuck_min_volts", "max_late_s", "max_miss_gap_s", "miss_window_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} = {getattr(self, name)!r}: expected > 0")
-        for name in ("stale_cycles", "stuck_cycles", "max_consecutive_overruns", "max_consecutive_misses"):
+        for name in ("stale_cycles", "stuck_cycles", "max_consecutive_overruns"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} = {getattr(self, name)!r}: expected >= 1")
         if not 0 <= self.max_miss_fraction < 1:

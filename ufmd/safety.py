@@ -63,6 +63,7 @@ class Supervisor:
         self.misses = 0  # cycles without a usable sample, over the whole run
         self.late_wakes = 0  # wakes a period or more late, over the whole run
         self._limits = sample_limits(config, info.encoder_resolution_rad, info.accel_range_mps2)
+        self._gap_cycles = max(1, round(config.max_miss_gap_s / period_s))  # misses in a row that fault
         self._window_cycles = max(1, round(config.miss_window_s / period_s))
         self._window_budget = int(config.max_miss_fraction * self._window_cycles)
         self._forget_history()
@@ -101,9 +102,9 @@ class Supervisor:
         self.misses += 1
         self._consecutive_misses += 1
         self._count_cycle(missed=True)
-        limit = self.config.max_consecutive_misses
-        if self._consecutive_misses >= limit:
-            return f"{self._consecutive_misses} cycles in a row without a sample (budget {limit}); last: {why}"
+        if self._consecutive_misses >= self._gap_cycles:
+            return (f"{self._consecutive_misses} cycles in a row without a sample (budget "
+                    f"{self.config.max_miss_gap_s:g} s: {self._gap_cycles} cycles); last: {why}")
         if self._window_misses > self._window_budget:
             return (
                 f"{self._window_misses} of the last {self._window_seen} cycles without a sample (budget "
