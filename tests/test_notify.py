@@ -18,6 +18,7 @@ from typing import Callable, Iterator
 import pytest
 
 from daemon_process import free_port
+from ufmd import notify
 from ufmd.config import Config
 from ufmd.daemon import build_system
 from ufmd.inbox import Arm, Start
@@ -213,3 +214,23 @@ def test_a_socket_nobody_reads_never_blocks_the_sender(notify_socket, caplog):
         assert done.wait(30), "the sender blocked on a socket nobody reads"
     notifier.close()
     assert len([r for r in caplog.records if "sd_notify" in r.message]) == 1
+
+
+def test_ready_waits_for_a_reader_that_fell_behind(notify_socket, monkeypatch):
+    """READY=1 is said once: dropped, systemd would kill a healthy daemon at its start timeout."""
+    monkeypatch.setattr(notify, "MUST_ARRIVE_WAIT_S", 30.0)  # far beyond the reader's lateness, on any host
+    notifier = Notifier.from_environ({"NOTIFY_SOCKET": notify_socket.name})
+    for _ in range(1000):  # fill the queue: the rest of these are dropped
+        notifier.send("STATUS=filler")
+    received: list[dict[str, str]] = []
+
+    def read_late() -> None:
+        time.sleep(0.2)  # the reader falls behind while READY=1 is sent
+        received.extend(notify_socket.receive_until(lambda m: m.get("READY") == "1", 10))
+
+    reader = threading.Thread(target=read_late)
+    reader.start()
+    notifier.ready("RUNNING")
+    reader.join(15)
+    notifier.close()
+    assert any(m.get("READY") == "1" for m in received)

@@ -34,11 +34,15 @@ def watchdog_interval_s(environ: Mapping[str, str], pid: int) -> float | None:
     return int(usec) / 2e6
 
 
+#: How long READY=1 and STOPPING=1, said only once, may wait for a reader that has fallen behind.
+MUST_ARRIVE_WAIT_S = 1.0
+
 class Notifier:
     def __init__(self, address: str | bytes | None) -> None:
         self.address = address
         self._socket = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC) if address else None
         self._warned = False
+        self._lock = threading.Lock()
 
     @classmethod
     def from_environ(cls, environ: Mapping[str, str] = os.environ) -> Notifier:
@@ -49,23 +53,26 @@ class Notifier:
     def enabled(self) -> bool:
         return self._socket is not None
 
-    def send(self, *assignments: str) -> None:
-        """One datagram; a failure is logged once and never stops the daemon. Never waits: a
-        socket whose reader has fallen behind drops the datagram (the next one says the same)."""
+    def send(self, *assignments: str, must_arrive: bool = False) -> None:
+        """One datagram; a failure is logged once and never stops the daemon. It never waits for
+        a reader that has fallen behind (the datagram is dropped: the next one says the same),
+        unless it `must_arrive` (READY=1, STOPPING=1, said once): then up to MUST_ARRIVE_WAIT_S."""
         if self._socket is None:
             return
         try:
-            self._socket.sendto("\n".join(assignments).encode(), socket.MSG_DONTWAIT, self.address)
+            with self._lock:  # the heartbeat's thread sends too
+                self._socket.settimeout(MUST_ARRIVE_WAIT_S if must_arrive else 0.0)
+                self._socket.sendto("\n".join(assignments).encode(), self.address)
         except OSError as exc:
             if not self._warned:
                 log.warning("sd_notify to %r failed: %s", self.address, exc)
                 self._warned = True
 
     def ready(self, status: str) -> None:
-        self.send("READY=1", f"STATUS={status}")
+        self.send("READY=1", f"STATUS={status}", must_arrive=True)
 
     def stopping(self) -> None:
-        self.send("STOPPING=1", "STATUS=stopping, output safe")
+        self.send("STOPPING=1", "STATUS=stopping, output safe", must_arrive=True)
 
     def close(self) -> None:
         if self._socket is not None:
