@@ -223,6 +223,9 @@ def test_the_bus_process_dying_never_stops_the_loop_and_it_comes_back(tmp_path):
     from pathlib import Path
 
     with running_daemon(tmp_path) as daemon:
+        with daemon.client() as client:
+            assert client.set_gains(PidGains(5.0, 4.0, 0.6))["ok"]
+            assert client.status()["gains_origin"].startswith("set ")
         control = daemon.proc.pid
         (bus,) = Path(f"/proc/{control}/task/{control}/children").read_text().split()
         os.kill(int(bus), signal.SIGKILL)
@@ -236,5 +239,6 @@ def test_the_bus_process_dying_never_stops_the_loop_and_it_comes_back(tmp_path):
 
         status = wait_for(lambda: (s := answered()) and s["bus_starts"] == 2 and s, 30.0, "the bus back")
         assert status["state"] == "RUNNING" and status["loop"]["cycles"] > 0
+        assert status["gains_origin"].startswith("persisted: set "), status["gains_origin"]  # not start-up's words
         assert daemon.proc.poll() is None
     assert "the bus process exited (status -9); starting it again" in daemon.output()

@@ -406,6 +406,10 @@ class _Housekeeping:
         log.error("the bus process exited (status %s); starting it again", self.bus.proc.returncode if self.bus.proc else "?")
         self.link.attach(None)
         self.bus.setup["status"] = self.snapshot()
+        if self.io is not None:  # what the state directory says now, not what it said at start-up
+            loaded = self.io.store.load_gains(self.system.config.gain_bounds)
+            self.bus.setup["gains_origin"] = (
+                f"persisted: {loaded.origin}" if loaded.gains is not None else _configured(self.system.config))
         try:
             self.link.attach(self.bus.start())
         except ConfigError as exc:
