@@ -290,10 +290,22 @@ def test_a_loop_refused_fifo_never_has_its_companions_above_it(monkeypatch):
     assert step(report, "fifo").outcome == "refused" and step(report, "companions").outcome == "off"
 
 
-@pytest.mark.parametrize("fifo, companion", [(10, 10), (10, 11), (80, -1)])
-def test_companions_must_stay_below_the_loop(fifo, companion):
+@pytest.mark.parametrize("companion", [-1, 99])
+def test_a_companion_priority_out_of_range_is_refused(companion):
     with pytest.raises(ValueError, match="companion_priority"):
-        RtConfig(fifo_priority=fifo, companion_priority=companion)
+        RtConfig(companion_priority=companion)
+
+
+@pytest.mark.parametrize("fifo, companion, expected", [(10, 10, "SCHED_FIFO 9"), (10, 3, "SCHED_FIFO 3"), (1, 1, None)])
+def test_the_companions_always_stay_below_the_loop(fifo, companion, expected):
+    report = apply_in_thread(RealTime(quiet(fifo_priority=fifo, companion_priority=companion)))
+    if not report.fifo:
+        pytest.skip(f"SCHED_FIFO refused here: {report.summary()}")
+    companions = step(report, "companions")
+    if expected is None:  # no priority is left below the loop's
+        assert companions.outcome == "off"
+    else:
+        assert companions.outcome == "obtained" and expected in companions.label
 
 
 def test_no_fifo_for_the_loop_means_none_for_the_others():

@@ -64,16 +64,15 @@ class RtConfig:
     prefault_heap_bytes: int = 8 << 20  # heap touched once and kept resident; 0 skips
     gc_policy: Literal["slack", "default"] = "slack"  # "slack": frozen, collected after the write
     cpu_dma_latency: bool = True  # hold /dev/cpu_dma_latency at 0 us
-    companion_priority: int = 1  # SCHED_FIFO priority of the process's other threads; 0 (or no FIFO) leaves them alone
+    companion_priority: int = 1  # SCHED_FIFO of the other threads, at most fifo_priority - 1; 0 (or no FIFO) leaves them
 
     def __post_init__(self) -> None:
         if not 0 <= self.fifo_priority <= 99:
             raise ValueError(f"fifo_priority = {self.fifo_priority}: expected 0 (off) .. 99")
         if any(cpu < 0 for cpu in self.cpus) or len(set(self.cpus)) != len(self.cpus):
             raise ValueError(f"cpus = {list(self.cpus)}: expected distinct CPU numbers >= 0")
-        if self.companion_priority < 0 or (self.fifo_priority and self.companion_priority >= self.fifo_priority):
-            raise ValueError(f"companion_priority = {self.companion_priority}: expected 0 (off) .. "
-                             f"{max(self.fifo_priority - 1, 0)}, below the control thread's fifo_priority")
+        if not 0 <= self.companion_priority <= 98:
+            raise ValueError(f"companion_priority = {self.companion_priority}: expected 0 (off) .. 98")
         if self.prefault_heap_bytes < 0:
             raise ValueError(f"prefault_heap_bytes = {self.prefault_heap_bytes}: expected >= 0")
         if self.gc_policy not in ("slack", "default"):
@@ -297,8 +296,9 @@ class RealTime:
         steps.append(set_affinity(cfg.cpus, tid) if cfg.cpus else Step("affinity", "CPU affinity", "off"))
         fifo = set_fifo(cfg.fifo_priority, tid) if cfg.fifo_priority else Step("fifo", "SCHED_FIFO", "off")
         steps.append(fifo)
-        if cfg.companion_priority and fifo.outcome == "obtained":  # never above a loop that is not FIFO
-            step, self._companions = raise_companions(cfg.companion_priority, tid)
+        companion = min(cfg.companion_priority, cfg.fifo_priority - 1)  # always below the loop
+        if companion >= 1 and fifo.outcome == "obtained":  # never above a loop that is not FIFO
+            step, self._companions = raise_companions(companion, tid)
             steps.append(step)
         else:
             steps.append(Step("companions", "other threads SCHED_FIFO", "off"))
