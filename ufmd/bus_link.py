@@ -205,10 +205,13 @@ class BusProcess:
                                      process_group=0)
         theirs.close()
         self.starts += 1
-        link.send({"kind": "setup", **self.setup})
         deadline = time.monotonic() + timeout_s
+        sent = False
         while True:
-            try:
+            try:  # a child that died at once (a signal to the daemon's group before it left it) closes the link
+                if not sent:
+                    link.send({"kind": "setup", **self.setup})
+                    sent = True
                 answer = link.receive(min(0.1, max(0.0, deadline - time.monotonic())))
             except LinkClosed:
                 answer = {"kind": "failed", "reason": f"the bus process exited with status {self.proc.wait()}"}

@@ -180,8 +180,12 @@ def _run_real_time(config: Config, options: RunOptions, stop: StopRequest, out: 
         if io is not None:
             io.start()
         if with_bus:
-            bus, link = start_bus(system, store, io, status_snapshot(system, io, last_end, 1),
-                                  configured_gains, starting.origin)
+            try:
+                bus, link = start_bus(system, store, io, status_snapshot(system, io, last_end, 1),
+                                      configured_gains, starting.origin)
+            except ConfigError:
+                if not stop.event.is_set():
+                    raise  # else the signal reached the bus process too, as it was starting
         if stop.event.is_set():  # a signal during the start-up: tear down what is up, run nothing
             return _ended_in_start_up(system, stop, out)
         _start_or_stay_idle(loop, options.autostart or config.daemon.autostart, last_end)
