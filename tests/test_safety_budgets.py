@@ -53,15 +53,19 @@ def test_with_the_safe_policy_a_lost_sample_makes_that_cycle_safe():
     assert system.loop.supervisor.state is State.RUNNING and not system.hal.output_is_safe
 
 
-def test_lost_samples_in_a_row_beyond_the_budget_are_a_fault_in_the_stated_cycle():
-    system = sim_system(safety=SafetyConfig(max_miss_gap_s=0.04))  # 4 cycles of 10 ms
+def cycles_of_timeouts_until_a_fault(system, most: int) -> int | None:
+    """After 150 good cycles, every read times out: the cycle (counted from 1) that faults."""
     run_cycles(system.loop, 150)
     system.hal.faults.read_timeout()
-    for n in range(1, 10):
+    for n in range(1, most + 1):
         system.loop.cycle()
         if system.loop.supervisor.state is State.FAULT:
-            break
-    assert n == 4
+            return n
+    return None
+
+def test_lost_samples_in_a_row_beyond_the_budget_are_a_fault_in_the_stated_cycle():
+    system = sim_system(safety=SafetyConfig(max_miss_gap_s=0.04))  # 4 cycles of 10 ms
+    assert cycles_of_timeouts_until_a_fault(system, 10) == 4
     reason = system.loop.supervisor.fault_reason
     assert "4 cycles in a row without a sample (budget 0.04 s: 4 cycles)" in reason and "HalTimeout" in reason
     assert system.hal.output_is_safe and last(system, 1)["u_volts"][0] == 0.0
@@ -304,11 +308,6 @@ def test_a_control_thread_that_dies_is_an_error_not_a_clean_end(tmp_path, monkey
 def test_the_miss_budget_is_a_time_whatever_the_period(period_s):
     """Held as long as a host that stalls may be (max_late_s), no longer, at any rate."""
     system = sim_system(loop=dataclasses.replace(LoopConfig(), period_s=period_s))
-    run_cycles(system.loop, 150)
-    system.hal.faults.read_timeout()
-    for n in range(1, 1000):
-        system.loop.cycle()
-        if system.loop.supervisor.state is State.FAULT:
-            break
+    n = cycles_of_timeouts_until_a_fault(system, 1000)
     assert n == round(SafetyConfig().max_miss_gap_s / period_s)
     assert f"budget 0.2 s: {n} cycles" in system.loop.supervisor.fault_reason
