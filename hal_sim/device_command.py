@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import math
 import os
 import signal
@@ -111,6 +112,11 @@ def _serve(device: Any, duration_s: float | None, fifo_priority: int) -> int:
     """Run until a signal, the duration, or a failure of the device's thread."""
     if fifo_priority:
         _watch_under_fifo()
+    # What start-up left (numpy, the model, the board's state) is never garbage: frozen, a full
+    # collection no longer walks it (22 ms here, and a board answers on time, as hardware has no
+    # collector to wait for).
+    gc.collect()
+    gc.freeze()
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     end_s = math.inf if duration_s is None else time.monotonic() + duration_s
