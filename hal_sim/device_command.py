@@ -112,13 +112,13 @@ def _serve(device: Any, duration_s: float | None, fifo_priority: int) -> int:
     """Run until a signal, the duration, or a failure of the device's thread."""
     if fifo_priority:
         _watch_under_fifo()
-    # What start-up left (numpy, the model, the board's state) is never garbage: frozen, a full
-    # collection no longer walks it (22 ms here, and a board answers on time, as hardware has no
-    # collector to wait for).
-    gc.collect()
-    gc.freeze()
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    # What start-up left (numpy, the model, the board's state) is never garbage: frozen, a full
+    # collection no longer walks it (22 ms here, and a board answers on time, as hardware has no
+    # collector to wait for). After the handlers: a signal meanwhile is a stop like any other.
+    gc.collect()
+    gc.freeze()
     end_s = math.inf if duration_s is None else time.monotonic() + duration_s
     try:
         while device.running and not stop.wait(min(_CHECK_S, max(0.0, end_s - time.monotonic()))):
