@@ -37,7 +37,7 @@ from ufmd.notify import Heartbeat, Notifier, watchdog_interval_s
 from ufmd.pid import Pid, PidGains
 from ufmd.rt import ControlThread, RtReport
 from ufmd.safety import State, Supervisor
-from ufmd.store import IoWorker, LastEnd, Recorder, StateStore
+from ufmd.store import IoWorker, LastEnd, LoadedGains, Recorder, StateStore
 from ufmd.telemetry import SharedRing, TelemetryRing
 
 log = logging.getLogger("ufmd")
@@ -293,9 +293,12 @@ def _starting_gains(config: Config, store: StateStore | None, options: RunOption
     loaded = store.load_gains(config.gain_bounds)
     if loaded.problem:
         log.error("%s; using the configured gains %s", loaded.problem, config.gains)
-    if loaded.gains is None:
-        return _StartingGains(_configured(config))
-    return _StartingGains(f"persisted: {loaded.origin}", loaded.gains, str(store.gains_path))
+    return _StartingGains(_origin(config, loaded), loaded.gains, str(store.gains_path) if loaded.gains else "")
+
+
+def _origin(config: Config, loaded: LoadedGains) -> str:
+    """Where the active gains came from, when the state directory holds `loaded`."""
+    return f"persisted: {loaded.origin}" if loaded.gains is not None else _configured(config)
 
 
 def _start_or_stay_idle(loop: ControlLoop, autostart: bool, last_end: LastEnd) -> None:
@@ -411,9 +414,8 @@ class _Housekeeping:
         self.link.attach(None)
         self.bus.setup["status"] = self.snapshot()
         if self.io is not None:  # what the state directory says now, not what it said at start-up
-            loaded = self.io.store.load_gains(self.system.config.gain_bounds)
-            self.bus.setup["gains_origin"] = (
-                f"persisted: {loaded.origin}" if loaded.gains is not None else _configured(self.system.config))
+            config = self.system.config
+            self.bus.setup["gains_origin"] = _origin(config, self.io.store.load_gains(config.gain_bounds))
         try:
             self.link.attach(self.bus.start())
         except ConfigError as exc:

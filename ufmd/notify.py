@@ -37,6 +37,7 @@ def watchdog_interval_s(environ: Mapping[str, str], pid: int) -> float | None:
 #: How long READY=1 and STOPPING=1, said only once, may wait for a reader that has fallen behind.
 MUST_ARRIVE_WAIT_S = 1.0
 
+
 class Notifier:
     def __init__(self, address: str | bytes | None) -> None:
         self.address = address

@@ -22,8 +22,9 @@ work never runs at real-time priority):
 4. `/dev/cpu_dma_latency` held open with 0 written: the CPUs stay out of deep idle states.
 5. CPU affinity of the control thread.
 6. SCHED_FIFO with the configured priority.
-7. The process's other threads (the main thread's supervision, the I/O thread; the heartbeat, started later, takes its creator's)
-   under SCHED_FIFO at a priority below the loop's (`companion_priority`, 1): each of them takes
+7. The process's other threads (the main thread's supervision, the I/O thread; the heartbeat,
+   started later, takes its creator's) under SCHED_FIFO at a priority below the loop's
+   (`companion_priority`, 1, at most `fifo_priority` - 1): each of them takes
    the GIL now and then, and one that a busy neighbour at normal priority preempts while it holds
    the GIL stalls the loop behind it for as long as the neighbour runs (a priority inversion:
    five 1 kHz cycles in a row overran so, with a few CPU-bound processes beside the daemon).
