@@ -17,6 +17,11 @@ hypervisor did not run this virtual machine's CPU although it had work: a stalle
 stops whatever runs on it, the emulated board included, as no hardware board would be). A run
 that faults keeps its configuration and logs in a folder it names.
 
+`serial` puts the board and the daemon's control thread on the same CPU (the last one; `[rt] cpus`
+and taskset), unless `--float-board`: a hardware board is never stopped by what stops the host, and
+on one CPU a virtual CPU taken away stops both, so the daemon sees its own late wake (counted), not
+a board that fell silent while it ran on the other CPU.
+
 `--true-faults` checks that real faults still latch, in the same conditions (burners, 1 kHz sim or
 100 Hz serial): an encoder jump and a stuck encoder on the rig, and the serial board vanishing
 (SIGKILL), each with the cycles it took.
@@ -79,10 +84,13 @@ def burners(count: int) -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def serial_board(tmp: Path, device_toml: str = "") -> Iterator[tuple[subprocess.Popen, Path]]:
+def serial_board(tmp: Path, device_toml: str = "", cpu: int | None = None) -> Iterator[tuple[subprocess.Popen, Path]]:
+    """The emulated board in a process of its own; on `cpu` alone when given (the daemon's)."""
     link = tmp / "board"
     # SCHED_FIFO below the daemon's 80: the emulated board answers as hardware would, whatever the burners do.
     command = [*UFMD, "sim-device", "serial", "--link", str(link), "--fifo-priority", str(BOARD_FIFO_PRIORITY)]
+    if cpu is not None:
+        command = ["taskset", "--cpu-list", str(cpu), *command]
     if device_toml:
         (tmp / "device.toml").write_text(device_toml)
         command += ["--config", str(tmp / "device.toml")]
@@ -155,18 +163,20 @@ def run_daemon(config: Path, duration_s: float, pauses: int, seed: int, record: 
     return Run(daemon.returncode, out_path.read_text(), err_path.read_text())
 
 
-def campaign(name: str, runs: int, minutes: float, pauses: int, burner_count: int, seed: int, rt_toml: str = "") -> None:
+def campaign(name: str, runs: int, minutes: float, pauses: int, burner_count: int, seed: int, rt_toml: str = "",
+             board_cpu: int | None = None) -> None:
     rate = "100 Hz, emulated serial board in another process" if name == "serial" else "1 kHz, simulated rig"
     print(f"campaign {name}: {runs} runs x {minutes:g} min at {rate}; {burner_count} CPU burners, "
           f"{pauses} pauses of 20-80 ms each; kernel {os.uname().release}, {os.cpu_count()} cpus"
-          + (f"; {' '.join(rt_toml.split())}" if rt_toml else ""), flush=True)
+          + (f"; {' '.join(rt_toml.split())}" if rt_toml else "")
+          + (f"; the board on CPU {board_cpu} too" if board_cpu is not None else ""), flush=True)
     print("run | faults | cycles | late wakes | missed periods | cycles without a sample | overruns | wake p99 / max (us) "
           "| steal per CPU (ms) | fault reasons")
     totals = {"faults": 0, "late": 0, "missed": 0, "misses": 0, "overruns": 0}
     for k in range(runs):
         with tempfile.TemporaryDirectory(prefix="ufmd-false-faults-") as t, burners(burner_count):
             tmp = Path(t)
-            with (serial_board(tmp) if name == "serial" else contextlib.nullcontext((None, None))) as (_, port):
+            with (serial_board(tmp, cpu=board_cpu) if name == "serial" else contextlib.nullcontext((None, None))) as (_, port):
                 config = tmp / "ufmd.toml"
                 config.write_text(daemon_toml(name, tmp, port, rt_toml))
                 steal_before = steal_ms()
@@ -261,13 +271,19 @@ def main() -> None:
     parser.add_argument("--burners", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--true-faults", action="store_true")
+    parser.add_argument("--float-board", action="store_true",
+                        help="serial: let the board and the control thread run on any CPU (default: both on the last one)")
     parser.add_argument("--companion-priority", type=int, metavar="P",
                         help="the daemon's [rt] companion_priority (default: its own default; 0 leaves its other threads at normal priority)")
     args = parser.parse_args()
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # a stopped campaign still ends its burners and boards
     if args.campaign:
-        rt_toml = "" if args.companion_priority is None else f"[rt]\ncompanion_priority = {args.companion_priority}\n"
-        campaign(args.campaign, args.runs, args.minutes, args.pauses, args.burners, args.seed, rt_toml)
+        rt_keys = [] if args.companion_priority is None else [f"companion_priority = {args.companion_priority}"]
+        board_cpu = None if args.campaign != "serial" or args.float_board else max(os.sched_getaffinity(0))
+        if board_cpu is not None:
+            rt_keys.append(f"cpus = [{board_cpu}]")
+        rt_toml = "[rt]\n" + "\n".join(rt_keys) + "\n" if rt_keys else ""
+        campaign(args.campaign, args.runs, args.minutes, args.pauses, args.burners, args.seed, rt_toml, board_cpu)
     if args.true_faults:
         true_faults(args.burners)
     if not (args.campaign or args.true_faults):
