@@ -8,9 +8,10 @@ Each run is the real `ufmd run` (its bus on a loopback port, its real-time set-u
 kept moving by a sine reference, `--burners` CPU-burning processes beside it, and `--pauses`
 SIGSTOP/SIGCONT pauses of 20-80 ms of the daemon's control process at random moments (seeded),
 as a busy host would inflict. `serial`: 100 Hz over the emulated serial board
-(`ufmd sim-device serial`, wall clock) in another process, at SCHED_FIFO 70 as a hardware board
-answers whatever the host runs (without it, the burners starve the board itself: 5 of its replies
-in a row came later than 7.5 ms once in the first seconds of a run); `sim`: 1 kHz on the simulated rig.
+(`ufmd sim-device serial`, wall clock) in another process, at SCHED_FIFO 5 below the daemon's
+control thread (`--fifo-priority`, default 80), as a hardware board answers whatever the host
+runs (without it, the burners starve the board itself: 5 of its replies in a row came later than
+7.5 ms once in the first seconds of a run); `sim`: 1 kHz on the simulated rig.
 A row per run: faults (the target is none), what was counted instead (late wakes, missed
 periods, cycles without a sample, overruns), and each CPU's steal time over the run (the time the
 hypervisor did not run this virtual machine's CPU although it had work: a stalled virtual CPU
@@ -55,7 +56,8 @@ SUMMARY = re.compile(
     r"wake p50 (?P<wake50>[\d.]+) us, p99 (?P<wake99>[\d.]+) us, max (?P<wakemax>[\d.]+) us"
 )
 FAULT_LINE = re.compile(r"cycle (\d+): fault: (.*)")
-BOARD_FIFO_PRIORITY = 70
+#: The board runs this much below the daemon's control thread (SCHED_FIFO 80 by default).
+BOARD_BELOW_DAEMON = 5
 
 
 def steal_ms() -> list[float]:
@@ -84,11 +86,13 @@ def burners(count: int) -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def serial_board(tmp: Path, device_toml: str = "", cpu: int | None = None) -> Iterator[tuple[subprocess.Popen, Path]]:
+def serial_board(tmp: Path, device_toml: str = "", cpu: int | None = None,
+                 daemon_priority: int = 80) -> Iterator[tuple[subprocess.Popen, Path]]:
     """The emulated board in a process of its own; on `cpu` alone when given (the daemon's)."""
     link = tmp / "board"
-    # SCHED_FIFO below the daemon's 80: the emulated board answers as hardware would, whatever the burners do.
-    command = [*UFMD, "sim-device", "serial", "--link", str(link), "--fifo-priority", str(BOARD_FIFO_PRIORITY)]
+    # SCHED_FIFO just below the daemon: the emulated board answers as hardware would, whatever the burners do.
+    priority = daemon_priority - BOARD_BELOW_DAEMON
+    command = [*UFMD, "sim-device", "serial", "--link", str(link), "--fifo-priority", str(priority)]
     if cpu is not None:
         command = ["taskset", "--cpu-list", str(cpu), *command]
     if device_toml:
@@ -164,7 +168,7 @@ def run_daemon(config: Path, duration_s: float, pauses: int, seed: int, record: 
 
 
 def campaign(name: str, runs: int, minutes: float, pauses: int, burner_count: int, seed: int, rt_toml: str = "",
-             board_cpu: int | None = None) -> None:
+             board_cpu: int | None = None, daemon_priority: int = 80) -> None:
     rate = "100 Hz, emulated serial board in another process" if name == "serial" else "1 kHz, simulated rig"
     print(f"campaign {name}: {runs} runs x {minutes:g} min at {rate}; {burner_count} CPU burners, "
           f"{pauses} pauses of 20-80 ms each; kernel {os.uname().release}, {os.cpu_count()} cpus"
@@ -176,7 +180,7 @@ def campaign(name: str, runs: int, minutes: float, pauses: int, burner_count: in
     for k in range(runs):
         with tempfile.TemporaryDirectory(prefix="ufmd-false-faults-") as t, burners(burner_count):
             tmp = Path(t)
-            with (serial_board(tmp, cpu=board_cpu) if name == "serial" else contextlib.nullcontext((None, None))) as (_, port):
+            with (serial_board(tmp, cpu=board_cpu, daemon_priority=daemon_priority) if name == "serial" else contextlib.nullcontext((None, None))) as (_, port):
                 config = tmp / "ufmd.toml"
                 config.write_text(daemon_toml(name, tmp, port, rt_toml))
                 steal_before = steal_ms()
@@ -271,6 +275,8 @@ def main() -> None:
     parser.add_argument("--burners", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--true-faults", action="store_true")
+    parser.add_argument("--fifo-priority", type=int, default=80, metavar="P",
+                        help="the daemon's [rt] fifo_priority, the board P - 5 (default 80; above other real-time work on the machine, e.g. 90)")
     parser.add_argument("--float-board", action="store_true",
                         help="serial: let the board and the control thread run on any CPU (default: both on the last one)")
     parser.add_argument("--companion-priority", type=int, metavar="P",
@@ -278,12 +284,15 @@ def main() -> None:
     args = parser.parse_args()
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # a stopped campaign still ends its burners and boards
     if args.campaign:
-        rt_keys = [] if args.companion_priority is None else [f"companion_priority = {args.companion_priority}"]
+        rt_keys = [f"fifo_priority = {args.fifo_priority}"]
+        if args.companion_priority is not None:
+            rt_keys.append(f"companion_priority = {args.companion_priority}")
         board_cpu = None if args.campaign != "serial" or args.float_board else max(os.sched_getaffinity(0))
         if board_cpu is not None:
             rt_keys.append(f"cpus = [{board_cpu}]")
-        rt_toml = "[rt]\n" + "\n".join(rt_keys) + "\n" if rt_keys else ""
-        campaign(args.campaign, args.runs, args.minutes, args.pauses, args.burners, args.seed, rt_toml, board_cpu)
+        rt_toml = "[rt]\n" + "\n".join(rt_keys) + "\n"
+        campaign(args.campaign, args.runs, args.minutes, args.pauses, args.burners, args.seed, rt_toml, board_cpu,
+                 args.fifo_priority)
     if args.true_faults:
         true_faults(args.burners)
     if not (args.campaign or args.true_faults):
