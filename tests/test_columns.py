@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import io
 
-from ufmd.client_commands import _watch_line, _WatchState
+from ufmd.client import TelemetryTally
+from ufmd.client_commands import _watch_line
 from ufmd.columns import fit, signed, width_of
 from ufmd.config import Config
 from ufmd.daemon import _status_line, build_system
@@ -38,7 +39,7 @@ def test_the_daemon_s_status_line_fits_80_columns_and_shows_more_when_wider():
 
 
 def test_watch_fits_80_columns_and_shows_the_gains_when_wider():
-    state = _WatchState()
+    state = TelemetryTally()
     state.add({"seq": 0, "n": 1, "t": [1234.5], "r": [None], "y": [0.1], "u": [-1.25], "accel": [-6.7], "state": [0],
                "gains": {"kp": 6.0, "ki": 4.4613, "kd": 0.5}})
     narrow = _watch_line(state, 100.0, 80)

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from rig import run_cycles, sim_system
-from ufmd.client_commands import _watch_line, _WatchState
+from ufmd.client import TelemetryTally
+from ufmd.client_commands import _watch_line
 from ufmd.inbox import SetGains
 from ufmd.loop import ControlLoop
 from ufmd.pid import HEURISTIC_GAINS, PidConfig, PidGains
@@ -134,7 +135,7 @@ def _batch(keys: set[str]) -> dict:
 
 
 def test_watch_shows_every_watched_field_and_reads_a_batch_of_the_first_version():
-    state = _WatchState()
+    state = TelemetryTally()
     state.add(_batch({f.wire for f in FIELDS}))
     line = _watch_line(state, 100.0)
     assert line.startswith("t=    1.00 s RUNNING ")

@@ -126,10 +126,32 @@ class Client:
         request = {"v": messages.SCHEMA_VERSION, **(arguments or {}), "requester": requester or default_requester()}
         return self.ask(self.keys.command(name), messages.encode(request, "msgpack"))
 
-    def subscribe_telemetry(self, depth: int = 1024) -> zenoh.Subscriber:
-        return self.session.declare_subscriber(self.keys.telemetry, handler=zenoh.handlers.RingChannel(depth))
+    def subscribe_telemetry(self, depth: int = 1024, callback: Callable[[zenoh.Sample], None] | None = None
+                            ) -> zenoh.Subscriber:
+        """Batches kept in a ring of `depth` for `try_recv`, or handed to `callback` on Zenoh's thread."""
+        handler = callback if callback is not None else zenoh.handlers.RingChannel(depth)
+        return self.session.declare_subscriber(self.keys.telemetry, handler=handler)
 
     @staticmethod
     def decode_sample(sample: zenoh.Sample) -> dict[str, Any]:
         message, _ = messages.decode(sample.payload.to_bytes(), max_bytes=1 << 24)
         return message
+
+
+class TelemetryTally:
+    """Samples received and lost (gaps in the batches' sequence numbers), and the last batch."""
+
+    def __init__(self) -> None:
+        self.next_seq: int | None = None
+        self.samples = 0
+        self.lost = 0
+        self.batches = 0
+        self.last: dict[str, Any] = {}
+
+    def add(self, batch: dict[str, Any]) -> None:
+        if self.next_seq is not None and batch["seq"] > self.next_seq:
+            self.lost += batch["seq"] - self.next_seq
+        self.next_seq = batch["seq"] + batch["n"]
+        self.samples += batch["n"]
+        self.batches += 1
+        self.last = batch

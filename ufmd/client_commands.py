@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ufmd.bus_config import DEFAULT_ENDPOINT
-from ufmd.client import Client, ClientError
+from ufmd.client import Client, ClientError, TelemetryTally
 from ufmd.columns import fit, width_of
 from ufmd.messages import COMMANDS, REFERENCE_FIELDS
 from ufmd.options import endpoint, positive_number
@@ -44,7 +44,8 @@ REFERENCE_HELP = {
 }
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def client_options() -> argparse.ArgumentParser:
+    """The options that say how to reach the daemon, shared by every client command (parents=)."""
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--connect", action="append", type=endpoint, metavar="ENDPOINT",
                         help=f"the daemon's Zenoh endpoint (default {DEFAULT_ENDPOINT}; repeatable)")
@@ -53,6 +54,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     common.add_argument("--prefix", default="", help="the key prefix, if not ufm/<rig>")
     common.add_argument("--timeout", type=positive_number, default=3.0, metavar="S",
                         help="how long to wait for an answer")
+    return common
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    common = client_options()
     common.add_argument("--json", action="store_true", help="print the daemon's answer as JSON")
 
     gains = sub.add_parser("gains", description=(
@@ -89,7 +95,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     watch.set_defaults(handler=_watch)
 
 
-def _client(args: argparse.Namespace) -> Client:
+def client_from_args(args: argparse.Namespace) -> Client:
+    """A session to the daemon `client_options` named."""
     return Client(
         connect=tuple(args.connect or (DEFAULT_ENDPOINT,)),
         prefix=args.prefix or f"ufm/{args.rig}",
@@ -100,7 +107,7 @@ def _client(args: argparse.Namespace) -> Client:
 
 def _answer(args: argparse.Namespace, call) -> tuple[int, dict[str, Any] | None]:
     try:
-        with _client(args) as client:
+        with client_from_args(args) as client:
             answer = call(client)
     except ClientError as exc:
         print(f"ufmd: {exc}", file=sys.stderr)
@@ -230,23 +237,6 @@ def _cmd(args: argparse.Namespace) -> int:
     return code
 
 
-class _WatchState:
-    def __init__(self) -> None:
-        self.next_seq: int | None = None
-        self.samples = 0
-        self.lost = 0
-        self.batches = 0
-        self.last: dict[str, Any] = {}
-
-    def add(self, batch: dict[str, Any]) -> None:
-        if self.next_seq is not None and batch["seq"] > self.next_seq:
-            self.lost += batch["seq"] - self.next_seq
-        self.next_seq = batch["seq"] + batch["n"]
-        self.samples += batch["n"]
-        self.batches += 1
-        self.last = batch
-
-
 STATE_NAMES = ("IDLE", "ARMED", "RUNNING", "FAULT", "STOPPED")
 #: What a narrow terminal keeps of the watched fields (`fit`'s ranks): r, y and u always, then the
 #: loss and rate, the gains, the acceleration; the PID's terms last (the rank of any other field).
@@ -257,11 +247,11 @@ def _watch(args: argparse.Namespace) -> int:
     """Redrawn in place on a terminal (as wide as it is at each redraw), a line each otherwise.
     Ctrl-C ends it as any command (exit 130)."""
     try:
-        client = _client(args)
+        client = client_from_args(args)
     except ClientError as exc:
         print(f"ufmd: {exc}", file=sys.stderr)
         return EXIT_NO_ANSWER
-    state = _WatchState()
+    state = TelemetryTally()
     tty = sys.stdout.isatty()
     started = time.monotonic()
     try:
@@ -287,7 +277,7 @@ def _watch(args: argparse.Namespace) -> int:
     return 0 if state.samples else EXIT_NO_ANSWER
 
 
-def _watch_line(state: _WatchState, rate_hz: float, width: int | None = None) -> str:
+def _watch_line(state: TelemetryTally, rate_hz: float, width: int | None = None) -> str:
     b = state.last
     if not b:
         return "waiting for telemetry..."

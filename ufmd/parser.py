@@ -58,6 +58,7 @@ SUBCOMMANDS: dict[str, Subcommand] = {
     "status": Subcommand("ufmd.client_commands", "the daemon's state and statistics"),
     "cmd": Subcommand("ufmd.client_commands", "send a command to the daemon (arm, start, stop, ...)"),
     "watch": Subcommand("ufmd.client_commands", "a live view of the telemetry"),
+    "dashboard": Subcommand("ufmd.dashboard.command", "a live operator page in the browser: plots, state, gains, commands"),
     "identify": Subcommand("ufmd.ident.command", "identify ARX models of a recorded run (LS, CSA, FPA)"),
     "tune": Subcommand("ufmd.tune.command", "tune PID gains on an ARX model (FPA or CSA)"),
     "sim-device": Subcommand("hal_sim.device_command", "run an emulated DAQ board (serial pty or CAN)"),
