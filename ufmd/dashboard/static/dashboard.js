@@ -129,6 +129,10 @@ function redraw() {
 }
 
 function showLink(reachable, detail) {
+  if (reachable && !page.reachable) {  // a daemon found (again): answers and edits were for the last one
+    for (const id of ["gains-result", "cmd-result"]) showResult($(id), true, "");
+    delete $("gains-form").dataset.edited;
+  }
   page.reachable = reachable;
   const link = $("link");
   link.className = `link ${reachable ? "up" : "down"}`;
