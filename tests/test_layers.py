@@ -29,7 +29,7 @@ VIOLATIONS = {
         ("drivers.can_daq", "hal_sim.simhal"),
     "The offline tools (identification, tuning, the searches) use the laws, never the daemon, the loop or the bus":
         ("ufmd.ident.sweep", "ufmd.bus"),
-    "The clients (ufmd gains, status, cmd, watch, tune --apply) import nothing of the daemon's side":
+    "The clients (ufmd gains, status, cmd, watch, dashboard, tune --apply) import nothing of the daemon's side":
         ("ufmd.client_commands", "ufmd.store"),
     "The command line, the daemon, its bus and the client commands never import the offline tools":
         ("ufmd.bus_process", "ufmd.tune.tuner"),
