@@ -23,6 +23,7 @@ application).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -32,6 +33,7 @@ import sys
 import threading
 import time
 import warnings
+from typing import Iterator
 
 import numpy as np
 
@@ -39,9 +41,9 @@ from ufmd.arx import ModelWarning
 from ufmd.bus_config import BusConfig
 from ufmd.config import Config, DaemonConfig, LoopConfig
 from ufmd.daemon import build_system, start_bus
-from ufmd.loop import RealClock
+from ufmd.loop import ControlLoop, RealClock
 from ufmd.reference import ReferenceConfig
-from ufmd.rt import ControlThread, RtConfig
+from ufmd.rt import ControlThread, RtConfig, RtReport
 
 SETTLE_S = 0.3  # the start of each round that is not measured (the load starting or stopping)
 
@@ -125,6 +127,70 @@ def load(endpoint: str, start_at: float, rounds: int, round_s: float, subscribe:
                       "rtt_p99_ms": float(np.percentile(rtt_ms, 99)) if rtt_ms else None}))
 
 
+@contextlib.contextmanager
+def loop_with_bus(rt: RtConfig, clock: RealClock | None = None) -> Iterator[tuple[ControlLoop, str, RtReport]]:
+    """The daemon's loop at 1 kHz on the simulated rig, running its square reference in its
+    control thread (with `rt`'s set-up), and its bus process on a free loopback port: the loop,
+    the endpoint and what the set-up obtained; all stopped at the end."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = dataclasses.replace(
+        Config(),
+        daemon=dataclasses.replace(DaemonConfig(), state_dir=""),
+        loop=dataclasses.replace(LoopConfig(), period_s=0.001),
+        reference=ReferenceConfig(kind="square", amplitude_rad=0.3, period_s=14.0),
+        bus=dataclasses.replace(BusConfig(), listen=(endpoint,)),
+    )
+    system = build_system(config, virtual_time=False, shared_ring=True)
+    loop = system.loop
+    system.hal.open()
+    bus, link = start_bus(system, None, None)
+    loop.arm_and_start()
+    stop = threading.Event()
+    control = ControlThread(loop, clock or RealClock(), rt, stop.is_set)
+    try:
+        yield loop, endpoint, control.start()
+    finally:
+        stop.set()
+        control.join()
+        link.close()
+        bus.stop()
+        system.hal.close()
+
+
+@dataclasses.dataclass(frozen=True)
+class Round:
+    wake_us: np.ndarray
+    compute_us: np.ndarray
+    overruns: int
+
+
+def measured_round(loop: ControlLoop, first_cycle: int, overruns_before: int) -> Round:
+    """The cycles since `first_cycle` (taken at once, before the statistics' ring moves on)."""
+    stats = loop.stats
+    end = stats.cycles
+    idx = np.arange(max(first_cycle, end - stats.window), end) % stats.window
+    return Round(stats.wake_latency_ns[idx] / 1e3, stats.compute_ns[idx] / 1e3, stats.overruns - overruns_before)
+
+
+def print_interleaved(rounds: list[Round], names: tuple[str, str] = ("idle  ", "loaded")) -> None:
+    """The even rounds' and the odd rounds' figures, and the median over neighbouring pairs of
+    odd p99 / even p99 (target <= 1.25)."""
+    ratios_wake, ratios_compute = [], []
+    for k in range(1, len(rounds), 2):  # each loaded round against the idle round before it
+        idle, loaded = rounds[k - 1], rounds[k]
+        ratios_wake.append(np.percentile(loaded.wake_us, 99) / np.percentile(idle.wake_us, 99))
+        ratios_compute.append(np.percentile(loaded.compute_us, 99) / np.percentile(idle.compute_us, 99))
+    for name, parity in zip(names, (0, 1)):
+        wake = np.concatenate([r.wake_us for r in rounds[parity::2]])
+        compute = np.concatenate([r.compute_us for r in rounds[parity::2]])
+        print(f"{name}: wake p50 {np.percentile(wake, 50):.1f} p99 {np.percentile(wake, 99):.1f} max {wake.max():.1f} us; "
+              f"compute p50 {np.percentile(compute, 50):.1f} p99 {np.percentile(compute, 99):.1f} us; "
+              f"{sum(r.overruns for r in rounds[parity::2])} overruns")
+    print(f"median of {len(ratios_wake)} per-round ratios {names[1].strip()}/{names[0].strip()}: wake p99 "
+          f"{np.median(ratios_wake):.2f} (range {min(ratios_wake):.2f}-{max(ratios_wake):.2f}), compute p99 "
+          f"{np.median(ratios_compute):.2f} (range {min(ratios_compute):.2f}-{max(ratios_compute):.2f}); target <= 1.25")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rounds", type=int, default=20, help="rounds, alternately idle and loaded (even)")
@@ -145,80 +211,34 @@ def main() -> None:
         burn(args.start_at, args.rounds, args.round_seconds)
         return
     warnings.simplefilter("ignore", ModelWarning)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    config = dataclasses.replace(
-        Config(),
-        daemon=dataclasses.replace(DaemonConfig(), state_dir=""),
-        loop=dataclasses.replace(LoopConfig(), period_s=0.001),
-        reference=ReferenceConfig(kind="square", amplitude_rad=0.3, period_s=14.0),
-        bus=dataclasses.replace(BusConfig(), listen=(endpoint,)),
-    )
-    system = build_system(config, virtual_time=False, shared_ring=True)
-    loop = system.loop
-    system.hal.open()
-    bus, link = start_bus(system, None, None)
-    loop.arm_and_start()
-    stop = threading.Event()
-    control = ControlThread(loop, RealClock(), RtConfig(), stop.is_set)
-    report = control.start()
-    start_at = time.monotonic() + 3.0  # time for the load process to connect
-    loader = subprocess.Popen(
-        [sys.executable, __file__, "--role", args.load, "--endpoint", endpoint,
-         "--start-at", str(start_at),
-         "--rounds", str(args.rounds), "--round-seconds", str(args.round_seconds)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONWARNINGS": "ignore"},
-    )
-    marks: list[tuple[int, int]] = []  # cycles at the measured start and the end of each round
-    overruns: list[int] = []
-    try:
-        for k in range(args.rounds):
-            begin = start_at + k * args.round_seconds
-            time.sleep(max(0.0, begin + SETTLE_S - time.monotonic()))
-            first, before = loop.stats.cycles, loop.stats.overruns
-            time.sleep(max(0.0, begin + args.round_seconds - time.monotonic()))
-            marks.append((first, loop.stats.cycles))
-            overruns.append(loop.stats.overruns - before)
-        out, err = loader.communicate(timeout=60)
-    finally:
-        if loader.poll() is None:
-            loader.kill()
-            loader.communicate()
-        stop.set()
-        control.join()
-        link.close()
-        bus.stop()
-        system.hal.close()
+    with loop_with_bus(RtConfig()) as (loop, endpoint, report):
+        start_at = time.monotonic() + 3.0  # time for the load process to connect
+        loader = subprocess.Popen(
+            [sys.executable, __file__, "--role", args.load, "--endpoint", endpoint,
+             "--start-at", str(start_at),
+             "--rounds", str(args.rounds), "--round-seconds", str(args.round_seconds)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONWARNINGS": "ignore"},
+        )
+        rounds: list[Round] = []
+        try:
+            for k in range(args.rounds):
+                begin = start_at + k * args.round_seconds
+                time.sleep(max(0.0, begin + SETTLE_S - time.monotonic()))
+                first, before = loop.stats.cycles, loop.stats.overruns
+                time.sleep(max(0.0, begin + args.round_seconds - time.monotonic()))
+                rounds.append(measured_round(loop, first, before))
+            out, err = loader.communicate(timeout=60)
+        finally:
+            if loader.poll() is None:
+                loader.kill()
+                loader.communicate()
     if loader.returncode != 0:
         sys.exit(f"load process failed: {err}")
     seen = json.loads(out.strip().splitlines()[-1])
-    window = loop.stats.window
-    wake_all, compute_all = loop.stats.wake_latency_ns.copy(), loop.stats.compute_ns.copy()
-
-    def round_values(k: int) -> tuple[np.ndarray, np.ndarray]:
-        first, end = marks[k]
-        idx = np.arange(max(first, end - window), end) % window
-        return wake_all[idx] / 1e3, compute_all[idx] / 1e3
-
-    if loop.stats.cycles - marks[0][0] > window:
-        print(f"note: only the last {window} cycles are kept; early rounds are partly overwritten")
-    per_round = [round_values(k) for k in range(args.rounds)]
-    ratios_wake, ratios_compute = [], []
-    for k in range(1, args.rounds, 2):  # each loaded round against the idle round before it
-        (wi, ci), (wl, cl) = per_round[k - 1], per_round[k]
-        ratios_wake.append(np.percentile(wl, 99) / np.percentile(wi, 99))
-        ratios_compute.append(np.percentile(cl, 99) / np.percentile(ci, 99))
     print(f"loop at 1 kHz on the simulated rig, bus on {endpoint}; loaded rounds: {args.load}; "
           f"kernel {os.uname().release}, {os.cpu_count()} cpus")
     print(report.summary())
-    for name, parity in (("idle  ", 0), ("loaded", 1)):
-        wake = np.concatenate([per_round[k][0] for k in range(parity, args.rounds, 2)])
-        compute = np.concatenate([per_round[k][1] for k in range(parity, args.rounds, 2)])
-        print(f"{name}: wake p50 {np.percentile(wake, 50):.1f} p99 {np.percentile(wake, 99):.1f} max {wake.max():.1f} us; "
-              f"compute p50 {np.percentile(compute, 50):.1f} p99 {np.percentile(compute, 99):.1f} us; "
-              f"{sum(overruns[parity::2])} overruns")
-    print(f"median of {len(ratios_wake)} per-round ratios loaded/idle: wake p99 {np.median(ratios_wake):.2f} "
-          f"(range {min(ratios_wake):.2f}-{max(ratios_wake):.2f}), compute p99 {np.median(ratios_compute):.2f} "
-          f"(range {min(ratios_compute):.2f}-{max(ratios_compute):.2f}); target <= 1.25")
+    print_interleaved(rounds)
     if args.load == "burner":
         return
     loaded_s = args.rounds // 2 * args.round_seconds
