@@ -96,3 +96,9 @@ def until(driver, condition: Callable[[Any], Any], timeout_s: float, what: str) 
         return WebDriverWait(driver, timeout_s, poll_frequency=0.05).until(condition)
     except TimeoutException:
         raise AssertionError(f"not within {timeout_s:g} s: {what}") from None
+
+
+def select_option(driver, element_id: str, value: str) -> None:
+    from selenium.webdriver.support.ui import Select
+
+    Select(driver.find_element("id", element_id)).select_by_value(value)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import pytest
 
-from browser import DashboardProcess, missing_browser, open_browser, until
+from browser import DashboardProcess, missing_browser, open_browser, select_option, until
 from daemon_process import free_port, running_daemon
 
 pytestmark = pytest.mark.skipif(bool(missing_browser()), reason=missing_browser() or "-")
@@ -43,17 +43,23 @@ def driver(dashboard):
         browser.quit()
 
 
+def keep_screenshot(request, tmp_path) -> None:
+    request.getfixturevalue("driver").save_screenshot(str(tmp_path / f"{request.node.name}.png"))
+
+
 @pytest.fixture
-def daemon(endpoint, tmp_path):
+def daemon(endpoint, tmp_path, request):
+    """A daemon for the test, on the dashboard's endpoint; the screenshot is taken before it stops."""
     with running_daemon(tmp_path, "--listen", endpoint, endpoint=endpoint) as process:
         yield process
+        keep_screenshot(request, tmp_path)
 
 
 @pytest.fixture(autouse=True)
 def screenshot(request, tmp_path):
     yield
-    if "driver" in request.fixturenames:
-        request.getfixturevalue("driver").save_screenshot(str(tmp_path / f"{request.node.name}.png"))
+    if "driver" in request.fixturenames and "daemon" not in request.fixturenames:
+        keep_screenshot(request, tmp_path)
 
 
 def text(driver, element_id: str) -> str:
@@ -77,11 +83,12 @@ def shows_state(driver, state: str) -> bool:
 
 def test_the_plots_follow_the_running_daemon(driver, daemon):
     until(driver, lambda d: shows_state(d, "RUNNING"), PAGE_S, "the banner says RUNNING")
+    select_option(driver, "window", "5")
     first = until(driver, newest_draw, PAGE_S, "a plot drawn")
     later = until(driver, lambda d: (n := newest_draw(d)) and n["epoch"] == first["epoch"]
                   and n["seq"] >= first["seq"] + 50 and n["t"] >= 2.5 and n, PAGE_S,
                   "the plot drawn again, 50 samples on and past the reference's first step (at 1 s)")
-    assert later["t"] > first["t"]
+    assert later["t"] > first["t"] and later["x"] == pytest.approx([later["t"] - 5, later["t"]])
     assert int(text(driver, "received")) >= 50 and text(driver, "lost") == "0"
     assert "connected to" in text(driver, "link")
     until(driver, lambda d: text(d, "wake-p99").endswith(" us"), PAGE_S, "the loop statistics from the status")

@@ -7,7 +7,7 @@ const MAX_WINDOW_S = 60;  // the longest window kept; the window select shows pa
 const DRAWS_KEPT = 5000;
 
 // What was drawn, read by the tests and bench/dashboard.py: per draw, the newest sample's
-// sequence number and loop time, and when it was drawn (ms since the Unix epoch).
+// sequence number and loop time, the time axis shown, and when it was drawn (ms since the Unix epoch).
 const page = { draws: [], epoch: null, frames: 0, state: null, reachable: false, socketOpen: false };
 window.ufmd = page;
 
@@ -95,9 +95,9 @@ function makeCharts(series) {
   requestAnimationFrame(redraw);
 }
 
-function recordDraw() {
+function recordDraw(u) {
   if (!newest) return;
-  page.draws.push({ seq: newest.seq_last, t: newest.t_last, epoch: newest.epoch,
+  page.draws.push({ seq: newest.seq_last, t: newest.t_last, epoch: newest.epoch, x: [u.scales.x.min, u.scales.x.max],
                     at_ms: performance.timeOrigin + performance.now() });
   if (page.draws.length > DRAWS_KEPT) page.draws.splice(0, page.draws.length - DRAWS_KEPT);
 }
