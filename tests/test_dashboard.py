@@ -4,6 +4,7 @@ bind check, and the web server's socket (tests/test_dashboard_browser.py drives 
 from __future__ import annotations
 
 import asyncio
+import socket
 import subprocess
 import sys
 
@@ -110,6 +111,18 @@ def test_the_command_refuses_a_remote_bind_in_one_line():
                             capture_output=True, text=True, timeout=30, cwd=REPO)
     assert result.returncode == 2
     assert result.stderr.startswith("ufmd: error: --bind 0.0.0.0: not a loopback address") and result.stdout == ""
+
+
+def test_a_port_in_use_is_one_line_naming_it():
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        result = subprocess.run([sys.executable, "-m", "ufmd", "dashboard", "--port", str(port)],
+                                capture_output=True, text=True, timeout=30, cwd=REPO)
+    assert result.returncode == 2
+    assert result.stderr.startswith(f"ufmd: error: --bind 127.0.0.1 --port {port}: cannot serve there: ")
+    assert "address already in use" in result.stderr.lower()
 
 
 class FakeBridge:

@@ -82,7 +82,11 @@ async def _serve(args: argparse.Namespace, settings: PageSettings) -> None:
     await runner.setup()
     try:
         site = web.TCPSite(runner, args.bind, args.port)
-        await site.start()
+        try:
+            await site.start()
+        except OSError as exc:  # the port in use, an address not on this machine
+            raise ConfigError(f"--bind {args.bind} --port {args.port}: cannot serve there: "
+                              f"{exc.strerror or exc}") from None
         port = runner.addresses[0][1]  # the one chosen, for --port 0
         host = f"[{args.bind}]" if ":" in args.bind else args.bind
         print(f"ufmd dashboard: http://{host}:{port}/ (Ctrl-C ends it)", flush=True)
@@ -90,7 +94,9 @@ async def _serve(args: argparse.Namespace, settings: PageSettings) -> None:
             print("ufmd dashboard: WARNING: served beyond loopback; anyone who reaches it acts with this "
                   "dashboard's Zenoh identity" + (" (read-only)" if args.read_only else ""), file=sys.stderr)
         bridge.start()
-        await asyncio.Event().wait()  # until Ctrl-C or SIGTERM
+        try:
+            await asyncio.Event().wait()  # until Ctrl-C or SIGTERM
+        finally:
+            bridge.stop()
     finally:
-        bridge.stop()
         await runner.cleanup()
