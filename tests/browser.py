@@ -4,18 +4,15 @@ and bench/dashboard.py."""
 
 from __future__ import annotations
 
-import os
 import re
 import select
 import shutil
-import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any, Callable
 
-REPO = Path(__file__).resolve().parents[1]
+from daemon_process import UfmdProcess
+
 CHROMIUM = ("chromium", "chromedriver")  # Debian's chromium and chromium-driver (.ci/run installs them)
 WINDOW = (1300, 1500)
 
@@ -43,17 +40,11 @@ def open_browser():
     return webdriver.Chrome(options=options, service=Service(executable_path=shutil.which("chromedriver")))
 
 
-class DashboardProcess:
+class DashboardProcess(UfmdProcess):
     """`ufmd dashboard --port 0` against `endpoint`; `url` is what it printed it serves."""
 
     def __init__(self, endpoint: str, log_path: Path, *extra: str, start_deadline_s: float = 20.0) -> None:
-        self.log_path = log_path
-        self._log = open(log_path, "w")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "ufmd", "dashboard", "--connect", endpoint, "--port", "0", *extra],
-            stdout=subprocess.PIPE, stderr=self._log, cwd=REPO, text=True,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        )
+        super().__init__(["dashboard", "--connect", endpoint, "--port", "0", *extra], log_path, pipe_stdout=True)
         self.url = self._served_url(start_deadline_s)
 
     def _served_url(self, deadline_s: float) -> str:
@@ -68,23 +59,6 @@ class DashboardProcess:
                 break
         self.stop()
         raise AssertionError(f"the dashboard did not say where it serves within {deadline_s} s:\n{self.output()}")
-
-    def stop(self, timeout_s: float = 10.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self.proc.stdout.close()
-        self._log.close()
-        return self.proc.returncode
-
-    def output(self) -> str:
-        if not self._log.closed:
-            self._log.flush()
-        return self.log_path.read_text()
 
 
 def until(driver, condition: Callable[[Any], Any], timeout_s: float, what: str) -> Any:

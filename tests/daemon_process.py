@@ -23,16 +23,43 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-class DaemonProcess:
-    def __init__(self, args: list[str], endpoint: str, log_path: Path) -> None:
-        self.endpoint = endpoint
+class UfmdProcess:
+    """`python -m ufmd ARGS`, its output in `log_path` (with `pipe_stdout`, stderr only: stdout is
+    the caller's to read); `stop` always reaps it."""
+
+    def __init__(self, args: list[str], log_path: Path, pipe_stdout: bool = False) -> None:
         self.log_path = log_path
         self._log = open(log_path, "w")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "ufmd", "run", *args],
-            stdout=self._log, stderr=subprocess.STDOUT, cwd=REPO,
+            [sys.executable, "-m", "ufmd", *args],
+            stdout=subprocess.PIPE if pipe_stdout else self._log,
+            stderr=self._log if pipe_stdout else subprocess.STDOUT, cwd=REPO, text=pipe_stdout,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
         )
+
+    def stop(self, timeout_s: float = 20.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+        self._log.close()
+        return self.proc.returncode
+
+    def output(self) -> str:
+        if not self._log.closed:
+            self._log.flush()
+        return self.log_path.read_text()
+
+
+class DaemonProcess(UfmdProcess):
+    def __init__(self, args: list[str], endpoint: str, log_path: Path) -> None:
+        super().__init__(["run", *args], log_path)
+        self.endpoint = endpoint
 
     def client(self, timeout_s: float = 3.0) -> Client:
         return Client(connect=(self.endpoint,), timeout_s=timeout_s)
@@ -53,23 +80,6 @@ class DaemonProcess:
                 last = str(exc)
             time.sleep(0.1)
         raise AssertionError(f"daemon not in state {state} within {deadline_s} s (last: {last}):\n{self.output()}")
-
-    def stop(self, timeout_s: float = 20.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self._log.close()
-        return self.proc.returncode
-
-    def output(self) -> str:
-        if not self._log.closed:
-            self._log.flush()
-        return self.log_path.read_text()
-
 
 @contextlib.contextmanager
 def running_daemon(

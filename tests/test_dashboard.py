@@ -51,6 +51,9 @@ def test_lost_samples_are_counted_and_a_restarted_sequence_is_a_new_epoch():
     assert decimator.frame(batch(30, 10, 0.01))["lost"] == 20
     restarted = decimator.frame(batch(0, 10, 0.01))
     assert restarted["epoch"] == 1 and restarted["lost"] == 0 and restarted["received"] == 10
+    decimator.restart()  # a new session: a daemon started again may be past the last seq seen
+    later = decimator.frame(batch(500, 10, 0.01))
+    assert later["epoch"] == 2 and later["lost"] == 0 and later["received"] == 10
 
 
 class FakeClient:

@@ -47,9 +47,16 @@ def keep_screenshot(request, tmp_path) -> None:
     request.getfixturevalue("driver").save_screenshot(str(tmp_path / f"{request.node.name}.png"))
 
 
+def without_daemon(driver) -> None:
+    """The page has seen the last test's daemon go (or none come yet), so that what it shows next
+    comes from the daemon the test starts."""
+    until(driver, lambda d: shows_state(d, "daemon not reachable"), PAGE_S, "the page says no daemon answers")
+
+
 @pytest.fixture
-def daemon(endpoint, tmp_path, request):
+def daemon(endpoint, tmp_path, request, driver):
     """A daemon for the test, on the dashboard's endpoint; the screenshot is taken before it stops."""
+    without_daemon(driver)
     with running_daemon(tmp_path, "--listen", endpoint, endpoint=endpoint) as process:
         yield process
         keep_screenshot(request, tmp_path)
@@ -119,6 +126,7 @@ def test_a_rejected_gain_shows_the_daemons_reason(driver, daemon):
 def test_a_fault_shows_its_banner_and_reset_clears_it(driver, endpoint, tmp_path):
     config = tmp_path / "fault.toml"
     config.write_text('[[sim.faults]]\nkind = "encoder-jump"\nat_s = 1.0\nrad = 0.5\n')
+    without_daemon(driver)
     with running_daemon(tmp_path, "--config", str(config), "--listen", endpoint, endpoint=endpoint, state="FAULT"):
         until(driver, lambda d: shows_state(d, "FAULT"), PAGE_S, "the banner says FAULT")
         assert text(driver, "fault").startswith("fault: hub angle jumped +0.5")
@@ -133,7 +141,7 @@ def test_a_fault_shows_its_banner_and_reset_clears_it(driver, endpoint, tmp_path
 
 
 def test_the_page_finds_the_daemon_absent_then_started_stopped_and_started_again(driver, endpoint, tmp_path):
-    until(driver, lambda d: shows_state(d, "daemon not reachable"), PAGE_S, "the page says no daemon answers")
+    without_daemon(driver)
     assert "daemon not reachable" in text(driver, "link")
     epochs = []
     for run in range(2):
@@ -148,7 +156,7 @@ def test_the_page_finds_the_daemon_absent_then_started_stopped_and_started_again
 
 
 def test_a_gains_change_while_no_daemon_answers_says_so(driver, tmp_path):
-    until(driver, lambda d: shows_state(d, "daemon not reachable"), PAGE_S, "the page says no daemon answers")
+    without_daemon(driver)
     fill_gains(driver, kp="5", ki="4", kd="0.6")
     driver.find_element("id", "gains-apply").click()
     result = until(driver, lambda d: text(d, "gains-result"), PAGE_S, "an answer")

@@ -78,6 +78,8 @@ class DaemonBridge:
     def _serve(self, client: Client) -> None:
         """Until the daemon stops answering (or the dashboard stops)."""
         self._gone.clear()
+        with self._lock:
+            self._decimator.restart()  # maybe another daemon, maybe samples missed: the plots start again
         subscribers = (
             client.session.liveliness().declare_subscriber(client.keys.alive, self._on_alive),
             client.subscribe_telemetry(callback=self._on_telemetry),

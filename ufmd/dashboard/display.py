@@ -5,8 +5,9 @@ pixels. Each batch is cut into buckets of `bucket_s` of loop time, and a bucket 
 samples becomes two points, its lowest and its highest value in the order they came (at the
 bucket's first and last time): a spike stays visible, at most one bucket early or late. Only the
 display is thinned; the daemon's telemetry and any recording of it are untouched. Samples lost on
-the way (gaps in the sequence numbers) are counted, and a sequence that starts again (a restarted
-daemon) starts a new `epoch`, on which the page clears its plots.
+the way (gaps in the sequence numbers) are counted. Each session to the daemon (`restart`), and a
+sequence that starts again, begins a new `epoch`, on which the page clears its plots: a daemon
+started again may already be past the last sequence number seen of the one before.
 """
 
 from __future__ import annotations
@@ -66,11 +67,15 @@ class Decimator:
         self.epoch = 0
         self.tally = TelemetryTally()
 
+    def restart(self) -> None:
+        """A new epoch: the counters and the page's plots start again."""
+        self.epoch += 1
+        self.tally = TelemetryTally()
+
     def frame(self, batch: dict[str, Any]) -> dict[str, Any]:
         """The page's message for `batch`: its points, its last sample and the counters."""
         if self.tally.next_seq is not None and batch["seq"] < self.tally.next_seq:
-            self.epoch += 1  # the sequence started again: another run of the daemon
-            self.tally = TelemetryTally()
+            self.restart()  # the sequence started again: another run of the daemon
         self.tally.add(batch)
         n = batch["n"]
         t = batch["t"]
