@@ -192,3 +192,15 @@ def test_a_page_that_does_not_keep_up_loses_its_oldest_frames_only():
 
     size, oldest = asyncio.run(fill())
     assert size == PAGE_QUEUE and '"k":5' in oldest
+
+
+def test_every_page_asset_is_package_data_so_the_wheel_ships_it():
+    import tomllib
+    from fnmatch import fnmatch
+
+    with open(REPO / "pyproject.toml", "rb") as f:
+        patterns = tomllib.load(f)["tool"]["setuptools"]["package-data"]["ufmd.dashboard"]
+    package = REPO / "ufmd" / "dashboard"
+    assets = [p.relative_to(package).as_posix() for p in (package / "static").rglob("*") if p.is_file()]
+    assert {"static/index.html", "static/vendor/uPlot.iife.min.js", "static/vendor/LICENSE-uPlot"} <= set(assets)
+    assert [a for a in assets if not any(fnmatch(a, p) and a.count("/") == p.count("/") for p in patterns)] == []
