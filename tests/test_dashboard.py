@@ -194,13 +194,8 @@ def test_a_page_that_does_not_keep_up_loses_its_oldest_frames_only():
     assert size == PAGE_QUEUE and '"k":5' in oldest
 
 
-def test_every_page_asset_is_package_data_so_the_wheel_ships_it():
-    import tomllib
-    from fnmatch import fnmatch
-
-    with open(REPO / "pyproject.toml", "rb") as f:
-        patterns = tomllib.load(f)["tool"]["setuptools"]["package-data"]["ufmd.dashboard"]
+def test_the_page_and_its_vendored_chart_library_are_in_the_package():
+    """tests/test_packaging.py checks that every such file is package data, so the wheel ships it."""
     package = REPO / "ufmd" / "dashboard"
-    assets = [p.relative_to(package).as_posix() for p in (package / "static").rglob("*") if p.is_file()]
-    assert {"static/index.html", "static/vendor/uPlot.iife.min.js", "static/vendor/LICENSE-uPlot"} <= set(assets)
-    assert [a for a in assets if not any(fnmatch(a, p) and a.count("/") == p.count("/") for p in patterns)] == []
+    assets = {p.relative_to(package).as_posix() for p in (package / "static").rglob("*") if p.is_file()}
+    assert {"static/index.html", "static/vendor/uPlot.iife.min.js", "static/vendor/LICENSE-uPlot"} <= assets
