@@ -82,7 +82,7 @@ def _csv(tmp_path, text, name="bad.csv"):
         ("u,y\n1,2\n3,4\n", Selection(input="u", output="angle"), 0.01, r"no output column named 'angle'; there are 0: 'u', 1: 'y'"),
         ("u,y\n1,2\n3,4\n", Selection(input=0, output=2), 0.01, r"output column 2 does not exist: the file has 2 column\(s\)"),
         ("u,y\n1,2\n3,x\n", Selection(), 0.01, r"line 3, column 'y': 'x' is not a number"),
-        ("u,y\n1,2\n3\n", Selection(), 0.01, r"line 3 has 1 field\(s\), expected 2"),
+        ("u,y\n1,2\n3\n", Selection(), 0.01, r"line 3, column 'y': missing \(the line has 1 field\(s\)\)"),
         ("u,y\n1,2\n3,nan\n", Selection(), 0.01, r"column 'y' has 1 non-finite value\(s\), the first at sample 1"),
         ("u,y\n1,2\n3,4\n", Selection(), None, r"no sampling period.*--ts"),
         ("t,u,y\n0,1,2\n0.01,3,4\n0.05,3,4\n", Selection(), None, r"time column 't' is not uniformly sampled"),
