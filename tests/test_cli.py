@@ -129,7 +129,7 @@ def test_a_recorded_run_can_be_identified(tmp_path):
     header = record.read_text().splitlines()[0]
     assert header == ",".join(f.name for f in FIELDS)
     ident = ufmd("identify", str(record), "--input", "u_volts", "--output", "y_rad", "--orders", "2",
-                 "--methods", "ls", "--no-figures", "--no-progress")
+                 "--methods", "ls", "--no-progress")
     assert ident.returncode == 0, ident.stderr
     assert "Ts = 0.01 s" in ident.stdout and "best ls: ARX(2)" in ident.stdout
 

@@ -1,14 +1,18 @@
 """PNG figures of a sweep (matplotlib, Agg backend: no display needed).
 
-For the best model of each method: measured vs predicted output (one-step and free-run) with
-the split marked, the one-step error, the residual correlations with their confidence bands,
-and the pole-zero map with the unit circle. For each search: the convergence curves of every
-order, as best cost / least-squares MSE against evaluations, so that 1 is the exact optimum.
+For the best model of each method: measured vs predicted output (one-step and free-run) on
+the validation data with the split marked, the one-step error, the residual correlations with
+their confidence bands, and the pole-zero map with the unit circle and the near-unit radius.
+For each search: the convergence curves of every order, as best cost / least-squares MSE
+against evaluations, so that 1 is the exact optimum. Axes carry the signals' names and units as
+the record gives them. Which figures there are, and the processes that draw them:
+ufmd.ident.figure_workers.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 import matplotlib
 
@@ -17,27 +21,38 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.ticker import LogLocator, NullLocator  # noqa: E402
 
 from ufmd.ident.estimate import METHOD_NAMES  # noqa: E402
+from ufmd.ident.figure_workers import Job  # noqa: E402
 from ufmd.ident.sweep import SweepResult, SweepRow  # noqa: E402
-from ufmd.ident.validation import fit_text  # noqa: E402
+from ufmd.ident.validation import fit_text, outputs  # noqa: E402
 
 DPI = 110
 
 
-def write_figures(result: SweepResult, out: Path) -> list[Path]:
-    out.mkdir(parents=True, exist_ok=True)
-    written: list[Path] = []
-    for choice in result.choices:
-        if choice.row is None:
-            continue
-        for name, draw in (("fit", _fit), ("error", _error), ("residuals", _residuals), ("poles", _poles)):
-            written.append(_save(draw(result, choice.row), out / f"{choice.method}_{name}.png"))
-    searches = [m for m in result.options.methods if m != "ls"]
-    if searches:
-        written.append(_save(_convergence(result, searches), out / "convergence.png"))
-    written.append(_save(_mse_by_order(result), out / "mse_by_order.png"))
+def draw(result: SweepResult, out: Path, jobs: list[Job]) -> list[Path]:
+    written = []
+    for name, kind, row in jobs:
+        figure = _MODEL_DRAWERS[kind](result, row) if row is not None else _SWEEP_DRAWERS[kind](result)
+        written.append(_save(figure, out / name))
     return written
+
+
+def _figure(size: tuple[float, float], rows: int = 1, columns: int = 1, left: float = 0.1, bottom: float = 0.13,
+            **layout: object) -> tuple[Figure, object]:
+    """Axes in fixed margins: a layout engine measures every tick label twice, which costs
+    more than the drawing itself."""
+    squeeze = bool(layout.pop("squeeze", True))
+    return plt.subplots(rows, columns, figsize=size, squeeze=squeeze,
+                        gridspec_kw={"left": left, "right": 0.97, "bottom": bottom, "top": 0.9, **layout})
+
+
+def _few_ticks(axes: plt.Axes) -> None:
+    """A log axis of many decades with a few labelled ticks and no minor ones: each tick is
+    objects to make, and a text to measure and draw."""
+    axes.yaxis.set_major_locator(LogLocator(numticks=8))
+    axes.yaxis.set_minor_locator(NullLocator())
 
 
 def _save(figure: Figure, path: Path) -> Path:
@@ -51,56 +66,72 @@ def _title(row: SweepRow) -> str:
 
 
 def _time(result: SweepResult) -> np.ndarray:
-    return np.arange(result.record.samples) * result.record.ts_s
+    record = result.phases.shown
+    return np.arange(record.samples) * record.ts_s
 
 
 def _mark_split(axes: plt.Axes, result: SweepResult) -> None:
-    axes.axvline(result.split * result.record.ts_s, color="k", linestyle="--", linewidth=1)
-    axes.text(result.split * result.record.ts_s, 1.0, " validation ", transform=axes.get_xaxis_transform(), va="top")
+    if result.phases.validation is not None:
+        return
+    at_s = result.split * result.record.ts_s
+    axes.axvline(at_s, color="k", linestyle="--", linewidth=1)
+    axes.text(at_s, 1.0, " validation ", transform=axes.get_xaxis_transform(), va="top")
+
+
+def _where(result: SweepResult) -> str:
+    shown = result.phases.validation
+    return f"validation record {Path(shown.source).name}" if shown is not None else "estimation | validation"
 
 
 def _fit(result: SweepResult, row: SweepRow) -> Figure:
-    t, v = _time(result), row.validation
-    figure, axes = plt.subplots(figsize=(9, 4))
-    axes.plot(t, result.record.y, color="k", linewidth=1, label="measured")
-    axes.plot(t[v.start :], v.prediction[v.start :], linewidth=1, label=f"one-step ({v.one_step_fit_percent:.1f} %)")
-    simulation = np.where(np.abs(v.simulation) < 1e3 * (np.max(np.abs(result.record.y)) + 1.0), v.simulation, np.nan)
-    axes.plot(t, simulation, linewidth=1, label=f"free-run ({fit_text(v.free_run_fit_percent)} %)")
+    t, v, record = _time(result), row.validation, result.phases.shown
+    found = outputs(row.estimate.model, record)
+    figure, axes = _figure((9, 4))
+    axes.plot(t, record.y, color="k", linewidth=1, label="measured")
+    axes.plot(t[found.start :], found.one_step[found.start :], linewidth=1, label=f"one-step ({fit_text(v.one_step_fit_percent)} %)")
+    bounded = np.abs(found.free_run) < 1e3 * (np.max(np.abs(record.y)) + 1.0)
+    axes.plot(t, np.where(bounded, found.free_run, np.nan), linewidth=1, label=f"free-run ({fit_text(v.free_run_fit_percent)} %)")
     _mark_split(axes, result)
-    axes.set(xlabel="time (s)", ylabel=f"y ({result.record.output_label})", title=f"{_title(row)}: measured and predicted output")
+    axes.set(xlabel="time [s]", ylabel=record.output_axis, title=f"{_title(row)}: measured and predicted output ({_where(result)})")
     axes.legend(loc="lower left")
-    figure.tight_layout()
     return figure
 
 
 def _error(result: SweepResult, row: SweepRow) -> Figure:
-    t, v = _time(result), row.validation
-    figure, axes = plt.subplots(figsize=(9, 3))
-    axes.plot(t[v.start :], result.record.y[v.start :] - v.prediction[v.start :], linewidth=1)
+    t, v, record = _time(result), row.validation, result.phases.shown
+    found = outputs(row.estimate.model, record)
+    figure, axes = _figure((9, 3), bottom=0.17)
+    axes.plot(t[found.start :], record.y[found.start :] - found.one_step[found.start :], linewidth=1)
     _mark_split(axes, result)
-    axes.set(xlabel="time (s)", ylabel="one-step error", title=f"{_title(row)}: modelling MSE {v.modelling_mse:.3e}, validation MSE {v.validation_mse:.3e}")
-    figure.tight_layout()
+    unit = f" [{record.output_unit}]" if record.output_unit else ""
+    axes.set(xlabel="time [s]", ylabel=f"one-step error{unit}",
+             title=f"{_title(row)}: modelling MSE {v.modelling_mse:.3e}, validation MSE {v.validation_mse:.3e}")
     return figure
 
 
 def _residuals(result: SweepResult, row: SweepRow) -> Figure:
     c = row.validation.correlation
-    figure, (auto, cross) = plt.subplots(2, 1, figsize=(8, 6))
-    for axes, lags, values, name in ((auto, c.auto_lags, c.auto, "autocorrelation of e"), (cross, c.cross_lags, c.cross, "cross-correlation of u and e")):
-        axes.stem(lags, values, basefmt=" ")
+    figure, (auto, cross) = _figure((8, 6), rows=2, bottom=0.09, hspace=0.3)
+    for axes, lags, values, name in ((auto, c.auto_lags, c.auto, "autocorrelation of e"),
+                                     (cross, c.cross_lags, c.cross, "cross-correlation of u and e")):
+        axes.vlines(lags, 0.0, values, linewidth=1.5)
+        axes.plot(lags, values, "o", markersize=3, color="tab:blue")
+        axes.axhline(0.0, color="grey", linewidth=0.5)
         axes.axhspan(-c.band, c.band, color="tab:blue", alpha=0.15, label=f"{100 * c.level:g} % band")
-        axes.set(xlabel="lag (samples)", ylabel=name)
+        axes.set(xlabel="lag [samples]", ylabel=name)
         axes.legend(loc="upper right")
-    auto.set_title(f"{_title(row)}: residuals {c.verdict} (validation phase)")
-    figure.tight_layout()
+    auto.set_title(f"{_title(row)}: residuals {c.verdict} (validation)")
     return figure
 
 
 def _poles(result: SweepResult, row: SweepRow) -> Figure:
     v = row.validation
-    figure, axes = plt.subplots(figsize=(5, 5))
+    figure, axes = _figure((5, 5), left=0.16, bottom=0.1)
     angle = np.linspace(0.0, 2.0 * np.pi, 400)
     axes.plot(np.cos(angle), np.sin(angle), color="k", linewidth=1)
+    radius = v.near_unit_radius
+    axes.plot(radius * np.cos(angle), radius * np.sin(angle), color="tab:red", linewidth=0.8, linestyle=":",
+              label=f"near-unit |z| = {radius:g}")
     axes.plot(v.poles.real, v.poles.imag, "x", markersize=9, label="poles")
     if len(v.zeros):
         axes.plot(v.zeros.real, v.zeros.imag, "o", fillstyle="none", markersize=8, label="zeros")
@@ -108,13 +139,13 @@ def _poles(result: SweepResult, row: SweepRow) -> Figure:
     axes.axhline(0.0, color="grey", linewidth=0.5)
     axes.axvline(0.0, color="grey", linewidth=0.5)
     axes.set(xlabel="Re z", ylabel="Im z", title=f"{_title(row)}: {v.stability}, max |p| = {v.max_pole_magnitude:.4f}")
-    axes.legend(loc="lower left")
-    figure.tight_layout()
+    axes.legend(loc="lower left", fontsize="small")
     return figure
 
 
-def _convergence(result: SweepResult, methods: list[str]) -> Figure:
-    figure, axes_list = plt.subplots(1, len(methods), figsize=(6 * len(methods), 4), squeeze=False)
+def _convergence(result: SweepResult) -> Figure:
+    methods = [m for m in result.options.methods if m != "ls"]
+    figure, axes_list = _figure((6 * len(methods), 4), columns=len(methods), squeeze=False, wspace=0.3)
     for axes, method in zip(axes_list[0], methods):
         for row in result.rows_of(method):
             search = row.estimate.search
@@ -123,14 +154,15 @@ def _convergence(result: SweepResult, methods: list[str]) -> Figure:
             evaluations = np.cumsum(search.evaluations_per_generation)
             axes.semilogy(evaluations, search.best_cost_per_generation / row.estimate.least_squares_mse, label=row.structure.label)
         axes.axhline(1.0, color="k", linestyle="--", linewidth=1)
+        _few_ticks(axes)
         axes.set(xlabel="evaluations", ylabel="best MSE / least-squares MSE", title=f"{METHOD_NAMES[method]}: convergence")
-        axes.legend(fontsize="small", ncol=2)
-    figure.tight_layout()
+        axes.legend(loc="upper right", fontsize="small", ncol=2)
     return figure
 
 
 def _mse_by_order(result: SweepResult) -> Figure:
-    figure, axes = plt.subplots(figsize=(7, 4))
+    figure, axes = _figure((7, 4), left=0.14)
+    unit = result.phases.shown.output_unit
     for method in result.options.methods:
         rows = result.rows_of(method)
         orders = [r.order for r in rows]
@@ -138,7 +170,13 @@ def _mse_by_order(result: SweepResult) -> Figure:
         unstable = [r for r in rows if not r.validation.stable]
         axes.semilogy([r.order for r in unstable], [r.validation.validation_mse for r in unstable], "rx", markersize=10)
     axes.plot([], [], "rx", label="unstable")
-    axes.set(xlabel="order", ylabel="validation MSE", title="validation MSE by order")
-    axes.legend()
-    figure.tight_layout()
+    _few_ticks(axes)
+    axes.set(xlabel="order", ylabel=f"one-step validation MSE{f' [{unit}²]' if unit else ''}", title="validation MSE by order")
+    axes.legend(loc="upper left")
     return figure
+
+
+_MODEL_DRAWERS: dict[str, Callable[[SweepResult, SweepRow], Figure]] = {
+    "fit": _fit, "error": _error, "residuals": _residuals, "poles": _poles,
+}
+_SWEEP_DRAWERS: dict[str, Callable[[SweepResult], Figure]] = {"convergence": _convergence, "mse_by_order": _mse_by_order}

@@ -8,7 +8,7 @@ Keys (case-sensitive; unknown keys are ignored, so a published file's own notes 
 | `Ts`, `ts`, `ts_s`, `dt`, `Ts_s` | the sampling period in seconds |
 | `fs`, `Fs`, `fs_hz` | the sampling frequency in hertz (Ts = 1/fs) |
 | `input`, `output` | the column (or variable) of u and of y, when none is chosen |
-| `units` | `name=unit` pairs, separated by commas, semicolons or blanks: `u_volts=V, y_rad=rad` |
+| `units` | `name=unit` pairs, separated by commas or semicolons: `u_volts=V, y_rad=rad, tau=N m` |
 | `loop` | `open` or `closed`: how the record was taken (closed-loop data get a warning) |
 
 A text file gives them as comment lines at its top (`# ts_s = 0.01`, `% input: u`) or as
@@ -98,7 +98,8 @@ def metadata_of(path: Path, pairs: Iterable[tuple[str, str, str]]) -> Metadata:
 
 def _units(path: Path, text: str, where: str) -> tuple[tuple[str, str], ...]:
     pairs = []
-    for item in re.split(r"[,;\s]+", text.strip()):
+    for item in re.split(r"[,;]", text):
+        item = item.strip()
         if not item:
             continue
         name, sign, unit = item.partition("=")

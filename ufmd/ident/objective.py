@@ -12,8 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
-import scipy.optimize
 
 from ufmd.arx import regression_start, regressors
 
@@ -73,7 +71,7 @@ class OneStepCost:
         q, r = np.linalg.qr(phi)
         z = q.T @ target
         orthogonal = target - q @ z
-        theta, *_ = scipy.linalg.lstsq(phi, target)
+        theta, *_ = np.linalg.lstsq(phi, target, rcond=None)
         return cls(structure, stop - start, r.T.copy(), z, float(orthogonal @ orthogonal), theta)
 
     def __call__(self, thetas: np.ndarray) -> np.ndarray:
@@ -86,5 +84,7 @@ class OneStepCost:
 
     def bounded_least_squares(self, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
         """The exact minimiser inside the box: what a bounded search could reach at best."""
+        import scipy.optimize  # here: only a sweep whose least-squares optimum leaves the box pays for it
+
         upper_t = self.r_transposed.T
         return scipy.optimize.lsq_linear(upper_t, self.z, bounds=(lower, upper), method="bvls").x

@@ -108,16 +108,18 @@ def terminal_text(result: SweepResult) -> str:
         lines += ["  ".join(c.rjust(w) for c, w in zip(line, widths)) for line in cells]
         lines += [f"  ARX({r.order}): {note}" for r in rows for note in r.notes]
         lines.append("")
+    lines += [f"WARNING: {w}" for w in result.warnings] + ([""] if result.warnings else [])
     lines += [_choice_text(c) for c in result.choices]
     return "\n".join(lines)
 
 
 def _data_line(result: SweepResult) -> str:
-    r = result.record
+    r, phases = result.record, result.phases
+    treated = f", {r.treatment}" if r.treatment else ""
+    split = f" ({result.options.split.describe()})" if phases.validation is None else ""
     return (
-        f"{r.source}: {r.samples} samples, u = '{r.input_label}', y = '{r.output_label}', Ts = {r.ts_s:g} s "
-        f"({r.ts_origin}); estimation samples up to {result.split - 1}, validation from {result.split} "
-        f"({result.options.split.describe()}); residual tests on the validation phase, "
+        f"{r.source}: {r.samples} samples, u = {r.input_axis}, y = {r.output_axis}, Ts = {r.ts_s:g} s "
+        f"({r.ts_origin}){treated}; {phases.describe()}{split}; residual tests on the validation phase, "
         f"{result.options.correlation.lags} lags at {100 * result.options.correlation.level:g} %"
     )
 
@@ -132,6 +134,8 @@ def markdown(result: SweepResult) -> str:
         lines += ["| " + " | ".join(_table_cells(r)) + " |" for r in rows]
         notes = [f"- ARX({r.order}): {note}" for r in rows for note in r.notes]
         lines += ([""] + notes if notes else []) + [""]
+    if result.warnings:
+        lines += ["## Warnings", ""] + [f"- {w}" for w in result.warnings] + [""]
     lines += ["## Best models", ""] + [f"- {_choice_text(c)}" for c in result.choices] + [""]
     return "\n".join(lines)
 
@@ -146,7 +150,7 @@ def csv_text(result: SweepResult) -> str:
 
 
 def json_document(result: SweepResult) -> dict[str, Any]:
-    r, o = result.record, result.options
+    r, o, v, f = result.record, result.options, result.phases.validation, result.feedback
     rows = []
     for row in result.rows:
         fields = row_fields(row)
@@ -157,8 +161,15 @@ def json_document(result: SweepResult) -> dict[str, Any]:
         rows.append(fields)
     return _finite({
         "data": {"source": r.source, "samples": r.samples, "input": r.input_label, "output": r.output_label,
-                 "ts_s": r.ts_s, "ts_origin": r.ts_origin, "split": result.split},
+                 "input_unit": r.input_unit, "output_unit": r.output_unit, "ts_s": r.ts_s, "ts_origin": r.ts_origin,
+                 "treatment": r.treatment, "loop": r.loop, "loop_origin": r.loop_origin, "split": result.split,
+                 "validation": None if v is None else {"source": v.source, "samples": v.samples}},
+        "feedback_test": None if f is None else {"statistic": f.statistic, "threshold": f.threshold, "lags": f.lags,
+                                                 "bartlett_factor": f.bartlett_factor, "feedback": f.feedback},
+        "warnings": list(result.warnings),
         "options": {"orders": list(o.orders), "methods": list(o.methods), "nk": o.nk, "seed": o.seed,
+                    "allow_unstable": o.allow_unstable, "near_unit_radius": o.near_unit_radius,
+                    "parsimony_percent": o.parsimony_percent,
                     "bounds": o.estimation.bounds.describe(), "correlation_lags": o.correlation.lags,
                     "correlation_level": o.correlation.level, "cuckoo": asdict(o.estimation.cuckoo),
                     "flower": asdict(o.estimation.flower)},

@@ -19,7 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.stats
+import scipy.special
 
 
 @dataclass(frozen=True)
@@ -71,6 +71,11 @@ class CorrelationTest:
         return self.auto_white and self.cross_uncorrelated
 
     @property
+    def feedback_statistic(self) -> float:
+        """Box-Pierce over the negative lags alone: the input's correlation with earlier residuals."""
+        return float(self.samples * np.sum(self.cross[self.cross_lags < 0] ** 2))
+
+    @property
     def verdict(self) -> str:
         return "unbiased" if self.unbiased else "biased"
 
@@ -97,7 +102,7 @@ def correlation_test(u: np.ndarray, e: np.ndarray, options: CorrelationOptions =
     auto = auto / r_ee0 if r_ee0 > 0 else np.zeros_like(auto)
     scale = np.sqrt(r_uu0 * r_ee0)
     cross = cross / scale if scale > 0 else np.zeros_like(cross)
-    z = float(scipy.stats.norm.ppf(0.5 + options.level / 2.0))
+    z = float(scipy.special.ndtri(0.5 + options.level / 2.0))
     return CorrelationTest(
         samples=n,
         level=options.level,
@@ -107,7 +112,12 @@ def correlation_test(u: np.ndarray, e: np.ndarray, options: CorrelationOptions =
         cross=cross,
         band=z / np.sqrt(n),
         auto_statistic=float(n * np.sum(auto**2)),
-        auto_threshold=float(scipy.stats.chi2.ppf(options.level, len(lags))),
+        auto_threshold=chi2_quantile(options.level, len(lags)),
         cross_statistic=float(n * np.sum(cross**2)),
-        cross_threshold=float(scipy.stats.chi2.ppf(options.level, len(cross_lags))),
+        cross_threshold=chi2_quantile(options.level, len(cross_lags)),
     )
+
+
+def chi2_quantile(level: float, degrees: int) -> float:
+    """The chi-square quantile (scipy.special's, not scipy.stats's: a second less to import)."""
+    return float(scipy.special.chdtri(degrees, 1.0 - level))

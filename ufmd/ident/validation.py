@@ -1,17 +1,22 @@
 """Judging one model on one record: both phases' MSE, fits, criteria, residual tests, poles.
 
-- The record is split at a sample index (the study: 400) or a fraction; the model is
-  estimated on [first full regression row, split) and validated on [split, end). One-step
-  predictions of the validation phase use the measured outputs before it, as a predictor
-  running on the rig would.
+- The phases: one record split at a sample (the study: 400) or at a fraction of its length,
+  estimated on [first full regression row, split) and validated on [split, end), the one-step
+  predictions of the validation phase using the measured outputs before it, as a predictor
+  running on the rig would; or a whole record for estimation and a whole other one for
+  validation (`--validate FILE`), simulated from rest.
 - Fits are NRMSE in percent, 100 (1 - ||y - yhat|| / ||y - mean(y)||), MATLAB's `compare`
-  measure: "one-step" from the one-step predictor, "free-run" from a simulation of the whole
-  record from rest, input only (what the tuner and the simulated rig will do with the model).
-  A simulation that overflows has a fit of -inf.
+  measure: "one-step" from the one-step predictor, "free-run" from a simulation from rest,
+  input only (what the tuner and the simulated rig will do with the model). The simulation of
+  a split record runs over the whole record and is scored after the split. A simulation that
+  overflows has a fit of -inf.
 - Criteria on the estimation phase, with V its MSE, N its rows and d the parameters, in the
   normalised forms of Ljung (MATLAB's 'nAIC', `fpe`): AIC = ln V + 2d/N,
   FPE = V (1 + d/N) / (1 - d/N), MDL = ln V + d ln(N) / N.
 - Residual correlation tests on the validation phase (ufmd.ident.residuals).
+- Stability: a pole on or outside the unit circle is unstable; a stable pole beyond
+  `near_unit_radius` (0.995) is "near-unit": a near-integrator whose stability may hang on the
+  last digit of its coefficients and whose free run drifts for thousands of samples.
 """
 
 from __future__ import annotations
@@ -22,44 +27,111 @@ from dataclasses import dataclass
 import numpy as np
 
 from ufmd.arx import ArxModel, regression_start
+from ufmd.ident.data import IoRecord
 from ufmd.ident.residuals import CorrelationOptions, CorrelationTest, correlation_test
 from ufmd.metrics import mse
 
 DEFAULT_SPLIT_SAMPLE = 400
+NEAR_UNIT_RADIUS = 0.995
 
 
 @dataclass(frozen=True)
 class Split:
-    """Where validation starts: a sample index, or a fraction of the record if `fraction` is set."""
+    """Where validation starts in a single record: at a sample index, or at a fraction of it."""
 
-    sample: int = DEFAULT_SPLIT_SAMPLE
+    sample: int | None = DEFAULT_SPLIT_SAMPLE
     fraction: float | None = None
 
     def __post_init__(self) -> None:
+        if (self.sample is None) == (self.fraction is None):
+            raise ValueError("a split is a sample index or a fraction of the record, one of them")
         if self.fraction is not None and not 0.0 < self.fraction < 1.0:
-            raise ValueError(f"split fraction {self.fraction!r}: expected a number in (0, 1)")
-        if self.fraction is None and self.sample < 1:
+            raise ValueError(
+                f"split {self.fraction!r}: a fraction of the record, in (0, 1); to split at a sample, use --split-at"
+            )
+        if self.sample is not None and self.sample < 1:
             raise ValueError(f"split at sample {self.sample}: expected >= 1")
 
     @classmethod
-    def parse(cls, text: str) -> Split:
-        """'400' splits at sample 400; '0.4' at 40 % of the record."""
+    def at_fraction(cls, text: str) -> Split:
+        """`--split 0.7`: validation from 70 % of the record (1.0 is not a fraction: it is refused)."""
         try:
             value = float(text)
         except ValueError:
-            raise ValueError(f"split '{text}': expected a sample index (400) or a fraction (0.4)") from None
-        if value.is_integer() and value >= 1:
-            return cls(sample=int(value))
-        return cls(fraction=value)
+            raise ValueError(f"split '{text}': expected a fraction of the record in (0, 1), as 0.7") from None
+        return cls(sample=None, fraction=value)
+
+    @classmethod
+    def at_sample(cls, text: str) -> Split:
+        """`--split-at 700`: validation from sample 700 (0-based)."""
+        try:
+            value = int(text)
+        except ValueError:
+            raise ValueError(f"split-at '{text}': expected a sample index, as 700") from None
+        return cls(sample=value)
 
     def index(self, samples: int) -> int:
-        at = round(self.fraction * samples) if self.fraction is not None else self.sample
+        at = round(self.fraction * samples) if self.fraction is not None else int(self.sample or 0)
         if not 0 < at < samples:
             raise ValueError(f"split at sample {at} leaves no validation data in a record of {samples} samples")
         return at
 
     def describe(self) -> str:
         return f"{100 * self.fraction:g} % of the record" if self.fraction is not None else f"sample {self.sample}"
+
+
+@dataclass(frozen=True)
+class Phases:
+    """The data a model is estimated on and judged on: one record split at `split`, or the
+    whole estimation record (`split` = its length) and a separate validation record."""
+
+    estimation: IoRecord
+    validation: IoRecord | None
+    split: int
+
+    @classmethod
+    def of(cls, estimation: IoRecord, validation: IoRecord | None, split: Split) -> Phases:
+        if validation is None:
+            return cls(estimation, None, split.index(estimation.samples))
+        if not math.isclose(validation.ts_s, estimation.ts_s, rel_tol=1e-9):
+            raise ValueError(
+                f"{validation.source}: Ts = {validation.ts_s:g} s, but the estimation record's is "
+                f"{estimation.ts_s:g} s: a model is only valid at its own rate"
+            )
+        return cls(estimation, validation, estimation.samples)
+
+    @property
+    def shown(self) -> IoRecord:
+        """The record that holds the validation phase."""
+        return self.validation if self.validation is not None else self.estimation
+
+    @property
+    def validation_from(self) -> int:
+        """The first validation sample of `shown`."""
+        return self.split if self.validation is None else 0
+
+    def describe(self) -> str:
+        e = self.estimation
+        if self.validation is None:
+            return (f"estimation samples up to {self.split - 1} ({100 * self.split / e.samples:.0f} %), "
+                    f"validation from {self.split}")
+        return f"estimation on all of it, validation on {self.validation.source} ({self.validation.samples} samples)"
+
+
+@dataclass(frozen=True)
+class Outputs:
+    """A model's outputs over `phases.shown`: one-step predictions (meaningful from `start`)
+    and the free run from rest."""
+
+    one_step: np.ndarray
+    free_run: np.ndarray
+    start: int
+
+
+def outputs(model: ArxModel, record: IoRecord) -> Outputs:
+    with np.errstate(all="ignore"):
+        free_run = model.simulate(record.u)
+    return Outputs(model.predict(record.u, record.y), free_run, regression_start(model.na, model.nb, model.nk))
 
 
 @dataclass(frozen=True)
@@ -78,8 +150,7 @@ class Validation:
     correlation: CorrelationTest
     poles: np.ndarray
     zeros: np.ndarray
-    prediction: np.ndarray
-    simulation: np.ndarray
+    near_unit_radius: float = NEAR_UNIT_RADIUS
 
     @property
     def max_pole_magnitude(self) -> float:
@@ -90,8 +161,12 @@ class Validation:
         return self.max_pole_magnitude < 1.0
 
     @property
+    def near_unit(self) -> bool:
+        return self.stable and self.max_pole_magnitude > self.near_unit_radius
+
+    @property
     def stability(self) -> str:
-        return "stable" if self.stable else "unstable"
+        return "unstable" if not self.stable else "near-unit" if self.near_unit else "stable"
 
 
 #: Fits below this are shown as "diverges" (the numbers themselves are kept in the JSON).
@@ -124,33 +199,49 @@ def criteria(loss: float, rows: int, parameters: int) -> tuple[float, float, flo
     return log_loss + 2.0 * ratio, fpe, log_loss + parameters * math.log(rows) / rows
 
 
+def _one_step_span(phases: Phases, start: int) -> slice:
+    """The validation samples whose one-step prediction has every regressor inside the record."""
+    return slice(max(phases.validation_from, start), phases.shown.samples)
+
+
+def validation_residuals(model: ArxModel, phases: Phases) -> tuple[np.ndarray, np.ndarray]:
+    """(u, one-step residuals) over the validation phase, as the correlation tests see them."""
+    record = phases.shown
+    found = outputs(model, record)
+    span = _one_step_span(phases, found.start)
+    return record.u[span], record.y[span] - found.one_step[span]
+
+
 def validate(
-    model: ArxModel, u: np.ndarray, y: np.ndarray, split: int, correlation: CorrelationOptions = CorrelationOptions()
+    model: ArxModel,
+    phases: Phases,
+    correlation: CorrelationOptions = CorrelationOptions(),
+    near_unit_radius: float = NEAR_UNIT_RADIUS,
 ) -> Validation:
-    u, y = np.asarray(u, dtype=float), np.asarray(y, dtype=float)
-    start = regression_start(model.na, model.nb, model.nk)
-    prediction = model.predict(u, y)
-    with np.errstate(all="ignore"):
-        simulation = model.simulate(u)
+    estimation = outputs(model, phases.estimation)
+    y, start, split = phases.estimation.y, estimation.start, phases.split
     modelling = slice(start, split)
-    checking = slice(split, len(y))
-    loss = mse(y[modelling], prediction[modelling])
+    loss = mse(y[modelling], estimation.one_step[modelling])
     aic, fpe, mdl = criteria(loss, split - start, model.na + model.nb)
+    shown = estimation if phases.validation is None else outputs(model, phases.validation)
+    record = phases.shown
+    one_step = _one_step_span(phases, start)
+    free_run = slice(phases.validation_from, record.samples)
+    residuals = record.y[one_step] - shown.one_step[one_step]
     return Validation(
         split=split,
         start=start,
         modelling_mse=loss,
-        validation_mse=mse(y[checking], prediction[checking]),
-        one_step_fit_percent=fit_percent(y[checking], prediction[checking]),
-        free_run_fit_percent=fit_percent(y[checking], simulation[checking]),
-        modelling_one_step_fit_percent=fit_percent(y[modelling], prediction[modelling]),
-        modelling_free_run_fit_percent=fit_percent(y[:split], simulation[:split]),
+        validation_mse=mse(record.y[one_step], shown.one_step[one_step]),
+        one_step_fit_percent=fit_percent(record.y[one_step], shown.one_step[one_step]),
+        free_run_fit_percent=fit_percent(record.y[free_run], shown.free_run[free_run]),
+        modelling_one_step_fit_percent=fit_percent(y[modelling], estimation.one_step[modelling]),
+        modelling_free_run_fit_percent=fit_percent(y[:split], estimation.free_run[:split]),
         aic=aic,
         fpe=fpe,
         mdl=mdl,
-        correlation=correlation_test(u[checking], y[checking] - prediction[checking], correlation),
+        correlation=correlation_test(record.u[one_step], residuals, correlation),
         poles=model.poles(),
         zeros=model.zeros(),
-        prediction=prediction,
-        simulation=simulation,
+        near_unit_radius=near_unit_radius,
     )
