@@ -93,16 +93,17 @@ def test_closed_loop_data_get_a_warning_and_open_loop_data_none(tmp_path):
     assert main(["run", "--sim", "--duration", "21", "--virtual-time", "--record", str(run)]) == 0
     closed = run_sweep(load(run, Selection(input="u_volts", output="y_rad")), SweepOptions(orders=(2,), methods=("ls",)))
     assert closed.record.loop == "closed"
-    assert any("closed-loop data (a ufmd recording with a reference (r_rad)" in w for w in closed.warnings)
     assert closed.feedback is not None and closed.feedback.feedback
-    assert any(w.startswith("the data look closed-loop (input vs earlier residuals") for w in closed.warnings)
+    (warning,) = closed.warnings
+    assert warning.startswith(f"closed-loop data ({run}: a ufmd recording with a reference (r_rad): the PID closed the "
+                              "loop; the input depends on earlier noise (input vs earlier residuals of least squares")
     record = simulated_record(PRESETS["paper-fpa2"], prbs(2000, 1.0, 10, seed=0), seed=0)
     opened = run_sweep(record, SweepOptions(orders=(2,), methods=("ls",)))
     assert opened.feedback is not None and not opened.feedback.feedback and opened.warnings == ()
     said = run_sweep(replace(record, loop="closed", loop_origin="the record says loop = closed (line 2)"),
                      SweepOptions(orders=(2,), methods=("ls",)))
-    assert said.warnings == (f"{record.source} is closed-loop data (the record says loop = closed (line 2)): "
-                             + said.warnings[0].split("): ", 1)[1],)
+    assert len(said.warnings) == 1
+    assert said.warnings[0].startswith(f"closed-loop data ({record.source}: the record says loop = closed (line 2)): ")
 
 
 def test_a_separate_validation_record_validates_every_row():

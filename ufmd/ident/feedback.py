@@ -78,16 +78,13 @@ def _autocorrelation(x: np.ndarray) -> np.ndarray:
 
 
 def closed_loop_warnings(phases: Phases, test: FeedbackTest | None) -> tuple[str, ...]:
-    """What to say: nothing for a record that looks open-loop by both witnesses."""
-    warnings = []
-    for record in filter(None, (phases.estimation, phases.validation)):
-        if record.loop == "closed":
-            warnings.append(f"{record.source} is closed-loop data ({record.loop_origin}): {_CONSEQUENCE}")
+    """One warning with every witness that says the data are closed-loop; none when neither does."""
+    evidence = [f"{record.source}: {record.loop_origin}" for record in filter(None, (phases.estimation, phases.validation))
+                if record.loop == "closed"]
     if test is not None and test.feedback:
-        said = "although the record says it is open-loop; " if phases.estimation.loop == "open" else ""
-        warnings.append(f"the data look closed-loop ({test.describe()}; {said}the input depends on earlier "
-                        f"noise): {_CONSEQUENCE}")
-    return tuple(warnings)
+        said = ", although the record says it is open-loop" if phases.estimation.loop == "open" else ""
+        evidence.append(f"the input depends on earlier noise ({test.describe()}){said}")
+    return (f"closed-loop data ({'; '.join(evidence)}): {_CONSEQUENCE}",) if evidence else ()
 
 
 _CONSEQUENCE = (
