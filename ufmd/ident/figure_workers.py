@@ -10,24 +10,38 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 
 from ufmd.ident.sweep import SweepResult, SweepRow
+from ufmd.ident.validation import Outputs, outputs
 
 #: Worker processes: the machine's cores, two at most.
 MAX_WORKERS = 2
 MODEL_FIGURES = ("fit", "error", "residuals", "poles")
 
-#: One figure to draw: its file name, what it shows, and the row (None for a figure of the whole sweep).
-Job = tuple[str, str, SweepRow | None]
+@dataclass(frozen=True)
+class Job:
+    """One figure to draw: its file name, what it shows, and for a model's figure its row and
+    outputs (simulated here, so that a worker needs no scipy.signal)."""
+
+    name: str
+    kind: str
+    row: SweepRow | None = None
+    outputs: Outputs | None = None
 
 
 def figure_jobs(result: SweepResult) -> list[Job]:
-    jobs: list[Job] = [(f"{c.method}_{kind}.png", kind, c.row) for c in result.choices if c.row for kind in MODEL_FIGURES]
+    jobs = []
+    for choice in result.choices:
+        if choice.row is not None:
+            found = outputs(choice.row.estimate.model, result.phases.shown)
+            jobs += [Job(f"{choice.method}_{kind}.png", kind, choice.row, found) for kind in MODEL_FIGURES]
     if any(m != "ls" for m in result.options.methods):
-        jobs.append(("convergence.png", "convergence", None))
-    return jobs + [("mse_by_order.png", "mse_by_order", None)]
+        jobs.append(Job("convergence.png", "convergence"))
+    return jobs + [Job("mse_by_order.png", "mse_by_order")]
 
 
 class FigureWorkers:
@@ -56,13 +70,17 @@ class FigureWorkers:
         out.mkdir(parents=True, exist_ok=True)
         jobs = figure_jobs(result)
         if self._pool is None:
-            return _draw(result, out, jobs)
+            return sorted(_draw(result, out, jobs))
         batches = [jobs[i :: self._count] for i in range(self._count)]
         pending = [self._pool.apply_async(_draw, (result, out, batch)) for batch in batches if batch]
         return sorted(path for done in pending for path in done.get())
 
 
 def _import_figures() -> None:
+    """A worker leaves Ctrl-C to the command, which ends it, and dies at once of SIGTERM (it
+    inherited the command's handler, which raises)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     import ufmd.ident.figures  # noqa: F401
 
 

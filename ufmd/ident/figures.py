@@ -26,17 +26,20 @@ from matplotlib.ticker import LogLocator, NullLocator  # noqa: E402
 from ufmd.ident.estimate import METHOD_NAMES  # noqa: E402
 from ufmd.ident.figure_workers import Job  # noqa: E402
 from ufmd.ident.sweep import SweepResult, SweepRow  # noqa: E402
-from ufmd.ident.validation import fit_text, outputs  # noqa: E402
+from ufmd.ident.validation import Outputs, fit_text  # noqa: E402
 
 DPI = 110
 
 
 def draw(result: SweepResult, out: Path, jobs: list[Job]) -> list[Path]:
-    written = []
-    for name, kind, row in jobs:
-        figure = _MODEL_DRAWERS[kind](result, row) if row is not None else _SWEEP_DRAWERS[kind](result)
-        written.append(_save(figure, out / name))
-    return written
+    return [_save(figure(result, job), out / job.name) for job in jobs]
+
+
+def figure(result: SweepResult, job: Job) -> Figure:
+    """One figure of ufmd.ident.figure_workers' list, not yet saved."""
+    if job.row is None or job.outputs is None:
+        return _SWEEP_DRAWERS[job.kind](result)
+    return _MODEL_DRAWERS[job.kind](result, job.row, job.outputs)
 
 
 def _figure(size: tuple[float, float], rows: int = 1, columns: int = 1, left: float = 0.1, bottom: float = 0.13,
@@ -83,9 +86,8 @@ def _where(result: SweepResult) -> str:
     return f"validation record {Path(shown.source).name}" if shown is not None else "estimation | validation"
 
 
-def _fit(result: SweepResult, row: SweepRow) -> Figure:
+def _fit(result: SweepResult, row: SweepRow, found: Outputs) -> Figure:
     t, v, record = _time(result), row.validation, result.phases.shown
-    found = outputs(row.estimate.model, record)
     figure, axes = _figure((9, 4))
     axes.plot(t, record.y, color="k", linewidth=1, label="measured")
     axes.plot(t[found.start :], found.one_step[found.start :], linewidth=1, label=f"one-step ({fit_text(v.one_step_fit_percent)} %)")
@@ -97,9 +99,8 @@ def _fit(result: SweepResult, row: SweepRow) -> Figure:
     return figure
 
 
-def _error(result: SweepResult, row: SweepRow) -> Figure:
+def _error(result: SweepResult, row: SweepRow, found: Outputs) -> Figure:
     t, v, record = _time(result), row.validation, result.phases.shown
-    found = outputs(row.estimate.model, record)
     figure, axes = _figure((9, 3), bottom=0.17)
     axes.plot(t[found.start :], record.y[found.start :] - found.one_step[found.start :], linewidth=1)
     _mark_split(axes, result)
@@ -109,7 +110,7 @@ def _error(result: SweepResult, row: SweepRow) -> Figure:
     return figure
 
 
-def _residuals(result: SweepResult, row: SweepRow) -> Figure:
+def _residuals(result: SweepResult, row: SweepRow, found: Outputs) -> Figure:
     c = row.validation.correlation
     figure, (auto, cross) = _figure((8, 6), rows=2, bottom=0.09, hspace=0.3)
     for axes, lags, values, name in ((auto, c.auto_lags, c.auto, "autocorrelation of e"),
@@ -124,7 +125,7 @@ def _residuals(result: SweepResult, row: SweepRow) -> Figure:
     return figure
 
 
-def _poles(result: SweepResult, row: SweepRow) -> Figure:
+def _poles(result: SweepResult, row: SweepRow, found: Outputs) -> Figure:
     v = row.validation
     figure, axes = _figure((5, 5), left=0.16, bottom=0.1)
     angle = np.linspace(0.0, 2.0 * np.pi, 400)
@@ -176,7 +177,7 @@ def _mse_by_order(result: SweepResult) -> Figure:
     return figure
 
 
-_MODEL_DRAWERS: dict[str, Callable[[SweepResult, SweepRow], Figure]] = {
+_MODEL_DRAWERS: dict[str, Callable[[SweepResult, SweepRow, Outputs], Figure]] = {
     "fit": _fit, "error": _error, "residuals": _residuals, "poles": _poles,
 }
 _SWEEP_DRAWERS: dict[str, Callable[[SweepResult], Figure]] = {"convergence": _convergence, "mse_by_order": _mse_by_order}

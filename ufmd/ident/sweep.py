@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ufmd.ident.data import IoRecord
 from ufmd.ident.estimate import METHODS, Estimate, EstimationOptions, estimate
@@ -117,7 +118,17 @@ def run_sweep(
     progress: Progress | None = None,
     validation: IoRecord | None = None,
 ) -> SweepResult:
-    """`record` is split at `options.split`, unless a separate `validation` record is given."""
+    """`record` is split at `options.split`, unless a separate `validation` record is given.
+
+    BLAS runs on one thread: the sweep's linear algebra is small matrices and long vectors, where
+    more threads gain nothing and, on a busy machine, spin against each other (a dot product of
+    two 80,000-sample vectors took 20 ms instead of 0.02 on this 2-core machine under load).
+    """
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _sweep(record, options, progress, validation)
+
+
+def _sweep(record: IoRecord, options: SweepOptions, progress: Progress | None, validation: IoRecord | None) -> SweepResult:
     phases = Phases.of(record, validation, options.split)
     total = len(options.orders) * len(options.methods)
     rows: list[SweepRow] = []
