@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -55,20 +56,13 @@ class Split:
     @classmethod
     def at_fraction(cls, text: str) -> Split:
         """`--split 0.7`: validation from 70 % of the record (1.0 is not a fraction: it is refused)."""
-        try:
-            value = float(text)
-        except ValueError:
-            raise ValueError(f"split '{text}': expected a fraction of the record in (0, 1), as 0.7") from None
-        return cls(sample=None, fraction=value)
+        expected = f"split '{text}': expected a fraction of the record in (0, 1), as 0.7"
+        return cls(sample=None, fraction=_parsed(float, text, expected))
 
     @classmethod
     def at_sample(cls, text: str) -> Split:
         """`--split-at 700`: validation from sample 700 (0-based)."""
-        try:
-            value = int(text)
-        except ValueError:
-            raise ValueError(f"split-at '{text}': expected a sample index, as 700") from None
-        return cls(sample=value)
+        return cls(sample=_parsed(int, text, f"split-at '{text}': expected a sample index, as 700"))
 
     def index(self, samples: int) -> int:
         at = round(self.fraction * samples) if self.fraction is not None else int(self.sample or 0)
@@ -78,6 +72,13 @@ class Split:
 
     def describe(self) -> str:
         return f"{100 * self.fraction:g} % of the record" if self.fraction is not None else f"sample {self.sample}"
+
+
+def _parsed(kind: type, text: str, message: str) -> Any:
+    try:
+        return kind(text)
+    except ValueError:
+        raise ValueError(message) from None
 
 
 @dataclass(frozen=True)
