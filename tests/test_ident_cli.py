@@ -95,6 +95,7 @@ def test_a_split_is_given_unambiguously(capsys, arguments, message):
         ([], "no sampling period"),
         (["--ts", "0.01", "--split-at", "5000"], "leaves no validation data"),
         (["--ts", "0.01", "--figures"], "--figures needs --out DIR"),
+        (["--ts", "0.01", "--near-unit", "1.2"], "near-unit radius 1.2: expected a pole magnitude in (0, 1)"),
         (["--ts", "0.01", "--validate", "x.csv", "--split", "0.5"], "--validate gives the validation record"),
         (["--ts", "0.01", "--validate-input", "0"], "choose the columns of --validate FILE"),
     ],

@@ -63,6 +63,10 @@ class SweepOptions:
         unknown = [m for m in self.methods if m not in METHODS]
         if unknown or not self.methods:
             raise ValueError(f"methods {list(self.methods)}: expected some of {', '.join(METHODS)}")
+        if not 0.0 < self.near_unit_radius < 1.0:
+            raise ValueError(f"near-unit radius {self.near_unit_radius!r}: expected a pole magnitude in (0, 1)")
+        if not self.parsimony_percent >= 0.0:
+            raise ValueError(f"parsimony {self.parsimony_percent!r}: expected a number of fit points >= 0")
 
 
 @dataclass(frozen=True)

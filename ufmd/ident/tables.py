@@ -40,7 +40,7 @@ Row = tuple[int, list[str]]
 
 
 @dataclass(frozen=True)
-class Column:
+class TextColumn:
     """One column of a table: its name, unit, and where its values come from."""
 
     label: str
@@ -96,7 +96,7 @@ class ArrayColumn:
 class Table:
     """The columns of a file, before any is chosen, and what the file says about itself."""
 
-    columns: tuple[Column | ArrayColumn, ...]
+    columns: tuple[TextColumn | ArrayColumn, ...]
     metadata: Metadata
 
     @property
@@ -182,7 +182,7 @@ def _table(path: Path, rows: list[Row], comments: list[tuple[int, str]]) -> Tabl
     _check_widths(path, header, body)
     width = max([len(header)] + [len(fields) for _, fields in body])
     labels = [header[i] if i < len(header) and header[i] else f"column {i}" for i in range(width)]
-    columns = [Column(label, _unit(label), body, i) for i, label in enumerate(labels)]
+    columns = [TextColumn(label, _unit(label), body, i) for i, label in enumerate(labels)]
     columns = [c for c in columns if _named(header, c.index) or not c.is_empty()]  # not an empty trailing one
     metadata = metadata_of(path, pairs)
     signals = []
@@ -216,7 +216,7 @@ def _check_widths(path: Path, header: list[str], body: list[Row]) -> None:
             raise DataError(f"{path}: line {number} has {len(fields)} fields, the header {len(header)}")
 
 
-def _check_unique(path: Path, columns: list[Column]) -> None:
+def _check_unique(path: Path, columns: list[TextColumn]) -> None:
     labels = [c.label for c in columns]
     duplicated = sorted({label for label in labels if labels.count(label) > 1})
     if duplicated:
@@ -228,7 +228,7 @@ def _unit(label: str) -> str:
     return match.group("unit").strip() if match else ""
 
 
-def _period_column(path: Path, column: Column) -> tuple[float, str] | None:
+def _period_column(path: Path, column: TextColumn) -> tuple[float, str] | None:
     """(Ts in seconds, where it was read) when the column gives the period rather than a signal."""
     key = period_key(column.name)
     if key is None:
