@@ -163,7 +163,7 @@ def test_a_corrupt_gains_file_is_reported_and_the_configured_gains_are_used(tmp_
     with running_daemon(tmp_path, state_dir=state) as daemon, daemon.client() as client:
         assert client.gains()["gains"] == {"kp": 6.0, "ki": 4.4613, "kd": 0.5}
         log = daemon.output()
-    assert "gains.json: unusable (JSONDecodeError" in log and "using the configured gains" in log
+    assert "gains.json: unusable, torn or not written by ufmd (JSONDecodeError" in log and "using the configured gains" in log
 
 
 def test_liveliness_token_tells_the_daemon_is_up(tmp_path):

@@ -8,8 +8,9 @@ when valid; the control loop applies them at a cycle boundary and its reply name
 Telemetry goes out with congestion control DROP: a slow subscriber loses batches (it sees the
 gap in the sequence numbers), nobody waits. A change of state (a fault, a command) is published
 at once, in status and telemetry, with the reason. The audit log of every request, accepted or
-not, is written from here by an I/O thread, and every rejection and every change of the gains is
-in the daemon's log too.
+not, is written from here by an I/O thread, and a request is answered only once its record is on
+disk (a full queue of records holds the bus back: no record is dropped); every rejection and
+every change of the gains is in the daemon's log too.
 
 Keys, under the prefix (default `ufm/<rig_id>`):
 
@@ -43,7 +44,7 @@ from ufmd.messages import Format, MessageError
 from ufmd.pid import GainBounds, PidGains
 from ufmd.predict import LATE, SKIPPED, Prediction, PredictionWorker
 from ufmd.safety import State
-from ufmd.store import IoWorker
+from ufmd.store import IoWorker, Saving
 from ufmd.telemetry import TelemetryRing
 from ufmd.telemetry_schema import FIELDS, TELEMETRY_VERSION
 
@@ -52,6 +53,7 @@ log = logging.getLogger("ufmd.bus")
 RECHECK_S = 0.001  # after a change of state, how soon the ring is looked at again for its sample
 REPLY_TIMEOUT_S = 5.0  # a request the control loop has not answered by then is answered for it
 PREDICTION_WAIT_S = 1.0  # how long an applied gain set's reply waits for its prediction
+AUDIT_WAIT_S = 5.0  # at the end, how long a reply waits for its audit record
 MAX_BATCH = 1000  # samples in one telemetry message at most
 STATE_NAMES = tuple(s.name for s in State)
 
@@ -60,6 +62,7 @@ class Counters:
     __slots__ = (
         "gains_accepted", "gains_rejected", "commands_accepted", "commands_rejected", "status_queries",
         "telemetry_batches", "telemetry_samples", "telemetry_lost", "publish_errors", "unanswered", "refused_busy",
+        "audit_failures",
     )
 
     def __init__(self) -> None:
@@ -82,6 +85,17 @@ class _Pending:
     replied_s: float = 0.0  # when it came
     audit: dict[str, Any] = field(default_factory=dict)
     reset: bool = False  # a gains reset: back to the configured gains
+
+
+@dataclass(frozen=True)
+class _Answer:
+    """A reply that goes once its audit record is on disk."""
+
+    saving: Saving
+    query: zenoh.Query
+    key: str
+    body: dict[str, Any]
+    fmt: Format
 
 
 def _format_asked(query: zenoh.Query) -> Format:
@@ -130,6 +144,7 @@ class Bus:
         self._started_s = time.monotonic()
         self._entities: list[Any] = []
         self._arrived: collections.deque[tuple[Callable[[zenoh.Query], None], zenoh.Query]] = collections.deque()
+        self._unaudited: collections.deque[_Answer] = collections.deque()  # replies waiting for their audit record
         self._wake_r, self._wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
         self._batch_s = config.telemetry_batch * self.period_s
         self._next_wait_s = self._batch_s
@@ -186,6 +201,10 @@ class Bus:
         for pending in self._pending.values():
             self._reply(pending.query, pending.key, messages.rejection("the daemon is stopping"), pending.fmt)
         self._pending.clear()
+        deadline = time.monotonic() + AUDIT_WAIT_S
+        for answer in self._unaudited:  # their changes are made: the replies say so, once recorded
+            answer.saving.wait(max(0.0, deadline - time.monotonic()))
+        self._send_audited()
 
     # -- the work -----------------------------------------------------------------------------
 
@@ -212,6 +231,7 @@ class Bus:
                             _format_asked(query))
         if self.predictions is not None:
             self._predicted(self.predictions.done())
+        self._send_audited()
         self._publish_telemetry()
         self._expire()
 
@@ -272,10 +292,10 @@ class Bus:
         except MessageError as exc:
             self.counters.gains_rejected += 1
             claimed = message.get("requester")
-            self._audit({"key": key, "result": "rejected", "reason": str(exc), "old": old, "new": None,
-                         "requester": claimed[:128] if isinstance(claimed, str) else "",
-                         "payload_bytes": 0 if raw is None else len(raw)})
-            self._reply(query, key, messages.rejection(str(exc), gains=old), fmt)
+            self._audit_and_reply({"key": key, "result": "rejected", "reason": str(exc), "old": old, "new": None,
+                                   "requester": claimed[:128] if isinstance(claimed, str) else "",
+                                   "payload_bytes": 0 if raw is None else len(raw)},
+                                  query, key, messages.rejection(str(exc), gains=old), fmt)
             return
         gains = request.gains
         pending = _Pending(query, key, fmt, time.monotonic(), gains=gains, prediction=self._prediction(gains), audit={
@@ -332,8 +352,8 @@ class Bus:
             request = messages.command_request(name, arguments)
         except MessageError as exc:
             self.counters.commands_rejected += 1
-            self._audit({"key": key, "result": "rejected", "reason": str(exc), "requester": ""})
-            self._reply(query, key, messages.rejection(str(exc), state=self.status_snapshot["state"]), fmt)
+            self._audit_and_reply({"key": key, "result": "rejected", "reason": str(exc), "requester": ""},
+                                  query, key, messages.rejection(str(exc), state=self.status_snapshot["state"]), fmt)
             return
         pending = _Pending(query, key, fmt, time.monotonic(), audit={
             "key": key, "arguments": arguments, "requester": requester})
@@ -394,11 +414,13 @@ class Bus:
             body = messages.command_reply(ok, reply["detail"], reply["cycle"], reply["state"])
             if not ok:
                 body["reason"] = reply["detail"]
+                if pending.gains is not None:
+                    body["gains"] = self._active_gains()
             counter = "commands_accepted" if ok else ("gains_rejected" if pending.gains else "commands_rejected")
             setattr(self.counters, counter, getattr(self.counters, counter) + 1)
-        self._audit({**pending.audit, "result": "accepted" if ok else "rejected",
-                     "reason": "" if ok else reply["detail"], "warning": warning, "cycle": reply["cycle"]})
-        self._reply(pending.query, pending.key, body, pending.fmt)
+        self._audit_and_reply({**pending.audit, "result": "accepted" if ok else "rejected",
+                               "reason": "" if ok else reply["detail"], "warning": warning, "cycle": reply["cycle"]},
+                              pending.query, pending.key, body, pending.fmt)
 
     def _expire(self) -> None:
         if not self._pending:
@@ -416,8 +438,8 @@ class Bus:
 
     def _answer_for_the_loop(self, pending: _Pending, reason: str, result: str = "rejected") -> None:
         self.counters.unanswered += 1
-        self._audit({**pending.audit, "result": result, "reason": reason})
-        self._reply(pending.query, pending.key, messages.rejection(reason, state=self.status_snapshot["state"]), pending.fmt)
+        self._audit_and_reply({**pending.audit, "result": result, "reason": reason}, pending.query, pending.key,
+                              messages.rejection(reason, state=self.status_snapshot["state"]), pending.fmt)
 
     # -- output -----------------------------------------------------------------------------
 
@@ -486,11 +508,25 @@ class Bus:
             "uptime_s": time.monotonic() - self._started_s,
         }
 
-    def _audit(self, record: dict[str, Any]) -> None:
+    def _audit_and_reply(self, record: dict[str, Any], query: zenoh.Query, key: str, body: dict[str, Any],
+                         fmt: Format) -> None:
+        """Log and audit a request, and reply once its record is on disk."""
         _log_request(record)
         if self.audit_io is None:
+            self._reply(query, key, body, fmt)
             return
-        self.audit_io.audit({"unix_s": time.time(), "cycle": self.status_snapshot["cycle"], **record})
+        saving = self.audit_io.audit({"unix_s": time.time(), "cycle": self.status_snapshot["cycle"], **record})
+        self._unaudited.append(_Answer(saving, query, key, body, fmt))
+
+    def _send_audited(self) -> None:
+        """The replies whose audit record is written (or failed: the reply then says so), in order."""
+        waiting = self._unaudited
+        while waiting and waiting[0].saving.done():
+            answer = waiting.popleft()
+            if answer.saving.error:
+                self.counters.audit_failures += 1
+                answer.body["audit_error"] = f"the audit record was not saved: {answer.saving.error}"
+            self._reply(answer.query, answer.key, answer.body, answer.fmt)
 
 
 def _log_request(record: dict[str, Any]) -> None:

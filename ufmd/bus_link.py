@@ -25,6 +25,7 @@ import logging
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from typing import Any, Callable
 
 from ufmd.inbox import Arm, Command, Disarm, Reset, SetGains, SetReference, Start, Stop
@@ -33,6 +34,7 @@ from ufmd.loop import ControlLoop
 from ufmd.pid import PidGains
 from ufmd.reference import ReferenceConfig
 from ufmd.safety import State
+from ufmd.store import Saving
 from ufmd.telemetry import SharedRing
 from ufmd.typed import ConfigError, build
 
@@ -42,46 +44,62 @@ _COMMANDS: dict[str, type[Command]] = {"arm": Arm, "start": Start, "disarm": Dis
 START_TIMEOUT_S = 20.0  # the bus process's start-up: Python, Zenoh, the session and its keys
 
 
-class BusLink:
-    """Requests in, replies and state out; `poll` is the loop's slack task."""
+SaveGains = Callable[[PidGains | None, str], Saving | None]
 
-    def __init__(
-        self,
-        loop: ControlLoop,
-        requests_per_cycle: int,
-        save_gains: Callable[[PidGains, int, str, bool], None] | None = None,
-    ) -> None:
+
+@dataclass
+class _Request:
+    """A request from the bus on its way through the loop."""
+
+    message: dict[str, Any]
+    command: Command
+    saving: Saving | None = None  # a gain set's write to the state directory, until the loop has it
+    answer: bool = True  # False once its bus process is gone: a new one must not get its reply
+
+
+class BusLink:
+    """Requests in, replies and state out; `poll` is the loop's slack task.
+
+    A gain set is saved before it is applied, and applied before it is answered: `save_gains`
+    (the state directory's I/O thread) writes it while the loop runs on, and the loop takes it
+    at the first cycle boundary after the write is done; one that cannot be written is refused
+    with the reason, the active gains untouched. Gain sets apply in the order they came;
+    commands never wait for the disk."""
+
+    def __init__(self, loop: ControlLoop, requests_per_cycle: int, save_gains: SaveGains | None = None) -> None:
         self.loop = loop
         self.requests_per_cycle = requests_per_cycle
         self._save_gains = save_gains
         self.link: Link | None = None
-        self._pending: list[tuple[dict[str, Any], Command]] = []  # each request as it came, and its command
+        self._pending: list[_Request] = []  # in the order they came
         self.bad_requests = 0
         self.lost_links = 0
         loop.on_transition = self._on_transition
 
     def attach(self, link: Link | None) -> None:
-        """A new link (a new bus process): what the old one asked is answered by nobody."""
+        """A new link (a new bus process): what the old one asked is answered by nobody, but a
+        gain set being saved is still applied (the state directory and the loop agree)."""
         self.link = link
-        self._pending = []
+        for request in self._pending:
+            request.answer = False
 
     # -- the control thread ---------------------------------------------------------------
 
     def poll(self) -> None:
         link = self.link
-        if link is None:
-            return
-        try:
-            for _ in range(self.requests_per_cycle):
-                message = link.receive_nowait()
-                if message is None:
-                    break
-                self._request(message)
-            if self._pending:
-                self.loop.apply_inbox()  # a cycle boundary: apply now, answer now
-                self._answer(link)
-        except LinkClosed:
-            self._lost(link)
+        if link is not None:
+            try:
+                for _ in range(self.requests_per_cycle):
+                    message = link.receive_nowait()
+                    if message is None:
+                        break
+                    self._request(message)
+            except LinkClosed:
+                self._lost(link)
+        if self._pending:
+            self._take_saved()
+            self.loop.apply_inbox()  # a cycle boundary: apply now, answer now
+            self._answer()
 
     def _request(self, message: dict[str, Any]) -> None:
         if message.get("kind") != "request":
@@ -92,8 +110,51 @@ class BusLink:
             self.bad_requests += 1
             self._send(self._reply(message.get("id"), False, f"bad request: {exc}", self.loop.cycle_index))
             return
+        if isinstance(command, SetGains) and self._save_gains is not None:
+            requester, reset = str(message.get("requester", "")), bool(message.get("reset"))
+            saving = self._save_gains(None if reset else command.gains, requester)
+            if saving is None:
+                self._send(self._reply(message.get("id"), False, "not applied: the state directory's writer is "
+                                       "behind with earlier requests; try again", self.loop.cycle_index))
+                return
+            self._pending.append(_Request(message, command, saving))
+            return
         self.loop.inbox.put(command)
-        self._pending.append((message, command))
+        self._pending.append(_Request(message, command))
+
+    def _take_saved(self) -> None:
+        """Gain sets now on disk go to the loop's inbox, in order; one that could not be saved
+        is refused with the reason."""
+        kept = []
+        writing = False  # an earlier gain set still being written: the later ones wait for it
+        for request in self._pending:
+            saving = request.saving
+            if saving is not None:
+                if writing or not saving.done():
+                    writing = True
+                    kept.append(request)
+                    continue
+                request.saving = None
+                if saving.error:
+                    self._answer_one(request, False, f"not saved, so not applied: {saving.error}", self.loop.cycle_index)
+                    continue
+                self.loop.inbox.put(request.command)
+            kept.append(request)
+        self._pending = kept
+
+    def _answer(self) -> None:
+        still = []
+        for request in self._pending:
+            reply = request.command.reply
+            if request.saving is not None or not reply.wait(0):
+                still.append(request)
+                continue
+            self._answer_one(request, reply.ok, reply.detail, reply.cycle, reply.gains_revision)
+        self._pending = still
+
+    def _answer_one(self, request: _Request, ok: bool, detail: str, cycle: int, gains_revision: int = -1) -> None:
+        if request.answer:
+            self._send(self._reply(request.message.get("id"), ok, detail, cycle, gains_revision))
 
     @staticmethod
     def _command(message: dict[str, Any]) -> Command:
@@ -103,19 +164,6 @@ class BusLink:
         if name == "reference":
             return SetReference(build(ReferenceConfig, message["reference"], "reference").build())
         return _COMMANDS[name]()
-
-    def _answer(self, link: Link) -> None:
-        still = []
-        for message, command in self._pending:
-            reply = command.reply
-            if not reply.wait(0):
-                still.append((message, command))
-                continue
-            if reply.ok and isinstance(command, SetGains) and self._save_gains is not None:
-                requester, reset = str(message.get("requester", "")), bool(message.get("reset"))
-                self._save_gains(command.gains, reply.cycle, requester, reset)
-            link.send(self._reply(message.get("id"), reply.ok, reply.detail, reply.cycle, reply.gains_revision))
-        self._pending = still
 
     def _reply(self, request_id: Any, ok: bool, detail: str, cycle: int, gains_revision: int = -1) -> dict[str, Any]:
         """A reply, with what the request may have changed as it stands now."""
@@ -148,10 +196,19 @@ class BusLink:
     def send_status(self, snapshot: dict[str, Any]) -> None:
         self._send({"kind": "status", **snapshot})
 
-    def close(self) -> None:
-        """Answer what waits (the daemon is stopping) and say goodbye."""
-        for message, _ in self._pending:
-            self._send(self._reply(message.get("id"), False, "the daemon is stopping", self.loop.cycle_index))
+    def close(self, saves_timeout_s: float = 2.0) -> None:
+        """Answer what waits and say goodbye. The loop has stopped (nothing runs any more), but a
+        gain set already being saved is waited for and applied, so that its reply is true: the
+        next start uses it. The rest are refused: the daemon is stopping."""
+        deadline = time.monotonic() + saves_timeout_s
+        for request in self._pending:
+            if request.saving is not None:
+                request.saving.wait(max(0.0, deadline - time.monotonic()))
+        self._take_saved()
+        self.loop.apply_inbox()
+        self._answer()
+        for request in self._pending:
+            self._answer_one(request, False, "the daemon is stopping", self.loop.cycle_index)
         self._pending = []
         self._send({"kind": "bye"})
 
@@ -186,9 +243,12 @@ def loop_status(loop: ControlLoop) -> dict[str, Any]:
 class BusProcess:
     """The bus process: started with the daemon's setup, watched, restarted, stopped."""
 
-    def __init__(self, setup: dict[str, Any], ring: SharedRing) -> None:
+    def __init__(self, setup: dict[str, Any], ring: SharedRing, lock_fd: int = -1) -> None:
+        """`lock_fd`: the state directory's lock, which the bus process holds too, so that no
+        new daemon takes the directory while an old bus process still writes its audit log."""
         self.setup = setup
         self.ring = ring
+        self.lock_fd = lock_fd
         self.proc: subprocess.Popen[bytes] | None = None
         self.link: Link | None = None
         self.where = ""
@@ -201,8 +261,8 @@ class BusProcess:
                    "--ring-fd", str(self.ring.fd), "--ring-capacity", str(self.ring.ring.capacity)]
         # A process group of its own: Ctrl-C at the terminal signals the daemon's group, and the
         # daemon, not this child (which may still be importing Zenoh), decides when the bus goes.
-        self.proc = subprocess.Popen(command, pass_fds=(theirs.fileno(), self.ring.fd), stdin=subprocess.DEVNULL,
-                                     process_group=0)
+        kept = (theirs.fileno(), self.ring.fd) + ((self.lock_fd,) if self.lock_fd >= 0 else ())
+        self.proc = subprocess.Popen(command, pass_fds=kept, stdin=subprocess.DEVNULL, process_group=0)
         theirs.close()
         self.starts += 1
         deadline = time.monotonic() + timeout_s

@@ -24,7 +24,7 @@ from ufmd.bus import Bus
 from ufmd.link import Link, LinkClosed
 from ufmd.pid import PidGains
 from ufmd.predict import PredictionWorker, TripPredictor
-from ufmd.store import IoWorker, StateStore
+from ufmd.store import IoWorker, StateStore, io_error_text
 from ufmd.telemetry import attach
 from ufmd.zenoh_session import session_config, zenoh_error_text
 
@@ -64,13 +64,15 @@ def serve(link: Link, setup: dict, ring) -> int:
     except Exception as exc:  # zenoh raises one exception type for every reason
         link.send({"kind": "failed", "reason": _session_failure(config.source, where, zenoh_error_text(exc))})
         return 1
-    audit = IoWorker(StateStore(Path(setup["state_dir"]))) if setup["state_dir"] else None
+    audit = _audit_writer(setup["state_dir"])
     predictions = PredictionWorker(TripPredictor(config)) if setup["predict"] else None
     configured = PidGains(**setup["configured_gains"]) if "configured_gains" in setup else None
     bus = Bus(bus_config, session, link, ring, config.gain_bounds, setup["status"], audit, predictions,
               configured, setup.get("gains_origin", ""))
     if predictions is not None:
         predictions.on_done = bus.wake
+    if audit is not None:
+        audit.on_done = bus.wake
     try:
         for worker in (audit, predictions):
             if worker is not None:
@@ -90,6 +92,21 @@ def serve(link: Link, setup: dict, ring) -> int:
             if worker is not None:
                 worker.close()
     return 0
+
+
+def _audit_writer(state_dir: str) -> IoWorker | None:
+    """The audit log's writer, once a torn last record (the last bus process was killed as it
+    wrote) is cut off it and said."""
+    if not state_dir:
+        return None
+    store = StateStore(Path(state_dir))
+    try:
+        found = store.cut_torn_audit()
+    except OSError as exc:
+        found = f"{store.audit_path}: its last record could not be checked: {io_error_text(exc)}"
+    if found:
+        log.warning("%s", found)
+    return IoWorker(store)
 
 
 def _session_failure(source: str, where: str, reason: str) -> str:

@@ -37,7 +37,7 @@ from ufmd.notify import Heartbeat, Notifier, watchdog_interval_s
 from ufmd.pid import Pid, PidGains
 from ufmd.rt import ControlThread, RtReport
 from ufmd.safety import State, Supervisor
-from ufmd.store import IoWorker, LastEnd, LoadedGains, Recorder, StateStore
+from ufmd.store import IoWorker, LastEnd, LoadedGains, Recorder, StateDirInUse, StateStore, io_error_text
 from ufmd.telemetry import SharedRing, TelemetryRing
 
 log = logging.getLogger("ufmd")
@@ -235,12 +235,17 @@ def _ended_in_start_up(system: System, stop: StopRequest, out: TextIO) -> int:
 
 
 def _record_end(store: StateStore, fault_reason: str, error: str) -> None:
-    if error:
-        store.record_end("with an error", error)
-    elif fault_reason:
-        store.record_end("in FAULT", fault_reason)
-    else:
-        store.record_end("clean")
+    """How the run ended, for the next start; a state directory that cannot be written (full, or
+    made read-only) leaves it saying "running", so that the next start stays IDLE."""
+    try:
+        if error:
+            store.record_end("with an error", error)
+        elif fault_reason:
+            store.record_end("in FAULT", fault_reason)
+        else:
+            store.record_end("clean")
+    except OSError as exc:
+        log.error("how the run ended was not recorded: %s", io_error_text(exc))
 
 
 def _max_cycles(config: Config, options: RunOptions) -> int | None:
@@ -266,6 +271,8 @@ def _state_store(config: Config) -> StateStore | None:
     store = StateStore(Path(config.daemon.state_dir))
     try:
         store.prepare()
+    except StateDirInUse as exc:
+        raise ConfigError(str(exc)) from None
     except OSError as exc:
         raise ConfigError(f"state directory {config.daemon.state_dir}: {exc.strerror} ([daemon] state_dir, or "
                           "--state-dir): name a folder this user may write, e.g. --state-dir .ufmd/state") from None
@@ -318,10 +325,7 @@ def start_bus(
     snapshot; `configured`, the gains `ufmd gains reset` returns to, if not the active ones; and
     where the active ones came from), and make its link the loop's slack task."""
     config, loop = system.config, system.loop
-    save = None
-    if store is not None and io is not None:
-        save = functools.partial(_save_gains, io, store)
-    link = BusLink(loop, config.bus.requests_per_cycle, save)
+    link = BusLink(loop, config.bus.requests_per_cycle, io.save_gains if io is not None else None)
     setup = {
         "config": config_mod.to_data(config), "source": config.source,
         "state_dir": config.daemon.state_dir if store is not None else "",
@@ -330,7 +334,7 @@ def start_bus(
         "gains_origin": gains_origin or _configured(config),
         "status": status or status_snapshot(system, io, NOT_RECORDED, 1),
     }
-    bus = BusProcess(setup, system.shared_ring)  # type: ignore[arg-type]
+    bus = BusProcess(setup, system.shared_ring, store.lock_fd if store is not None else -1)  # type: ignore[arg-type]
     link.attach(bus.start())
     loop.slack = link.poll
     return bus, link
@@ -340,17 +344,11 @@ def status_snapshot(system: System, io: IoWorker | None, last_end: LastEnd, bus_
     """The control process's part of the status message (the bus adds its own)."""
     return {
         **loop_status(system.loop),
-        "io": {"dropped": io.dropped if io else 0, "failures": io.failures if io else 0},
+        "io": {"refused": io.refused if io else 0, "failures": io.failures if io else 0},
         "rt": system.rt_report.short(),
         "last_end": last_end.text,
         "bus_starts": bus_starts,
     }
-
-
-def _save_gains(io: IoWorker, store: StateStore, gains: PidGains, cycle: int, requester: str, reset: bool) -> None:
-    """Accepted gains are kept for the next start; a reset forgets them (the next start uses the
-    configured gains)."""
-    io.submit(store.forget_gains if reset else lambda: store.save_gains(gains, cycle, requester))
 
 
 def confirm_safe(hal: Hal, lost: bool, cycle_t_s: float) -> str:

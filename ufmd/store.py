@@ -1,9 +1,13 @@
-"""Persistence off the hot path: the active gains (written atomically), the audit log, and the
-record of how the last run ended.
+"""Persistence off the hot path: the active gains (written atomically), the audit log, the
+record of how the last run ended, and the lock that keeps a second daemon out.
 
-The control thread never touches a file: it hands work to `IoWorker`, one thread with a bounded
-queue that does I/O and nothing else, and drains whatever has queued up before each fsync so a
-flood of requests costs one fsync per batch, not one per line.
+An acknowledgement is a promise: a change is on disk before its reply says ok (README, "State
+and durability"). The control thread never touches a file and never waits for one: it hands
+work to `IoWorker`, one thread with a bounded queue that does I/O and nothing else, and looks at
+the `Saving` it got back in later cycles; the reply goes once the write is done. The worker
+drains whatever has queued up before each fsync, so a flood of requests costs one fsync per
+batch, not one per line (and of gain sets only the last of a batch is written: it is the one a
+restart must find).
 
 The run record (`run.json`) is what keeps a restart from moving the arm: it says "running" from
 start-up until the daemon ends, and how it ended once it does. A start that finds "running" (the
@@ -13,6 +17,7 @@ last run was killed, crashed, or the power went) or an end in FAULT comes up IDL
 
 from __future__ import annotations
 
+import fcntl
 import json
 import logging
 import os
@@ -31,6 +36,11 @@ log = logging.getLogger("ufmd.store")
 GAINS_FILE = "gains.json"
 AUDIT_FILE = "audit.jsonl"
 RUN_FILE = "run.json"
+LOCK_FILE = "lock"
+TORN_SUFFIX = ".torn"  # audit.jsonl.torn: torn last records cut off the audit log at start
+LOCK_WAIT_S = 10.0  # how long a start waits for the bus process of a daemon that was killed
+LOCK_POLL_S = 0.02
+TAIL_BYTES = 1 << 16  # how much of the audit log's end is read to check its last record
 GAINS_SCHEMA = 1
 RUN_SCHEMA = 1
 
@@ -38,11 +48,15 @@ RUN_SCHEMA = 1
 def write_atomically(path: Path, data: bytes) -> None:
     """Write, fsync, rename, fsync the directory: after a crash the file is old or new, never torn."""
     tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)  # a full disk: leave no half file behind
+        raise
     _fsync_directory(path.parent)
 
 
@@ -53,6 +67,24 @@ def _fsync_directory(directory: Path) -> None:
         os.fsync(dir_fd)
     finally:
         os.close(dir_fd)
+
+
+def io_error_text(exc: OSError) -> str:
+    """One line for a failed write: the file and the system's reason."""
+    where = f"{exc.filename}: " if exc.filename else ""
+    return f"{where}{exc.strerror or exc}"
+
+
+def _alive(pid_text: str) -> bool:
+    """Whether the process a lock file names runs (a zombie does not; "?", an unreadable pid:
+    assume it does)."""
+    try:
+        stat = Path(f"/proc/{int(pid_text)}/stat").read_text()
+    except ValueError:
+        return True
+    except FileNotFoundError:
+        return False
+    return stat.rpartition(")")[2].split()[0] != "Z"
 
 
 def _local_time(unix_s: Any) -> str:
@@ -86,18 +118,48 @@ class LastEnd:
     text: str  # for the log and the status: what happened
 
 
+class StateDirInUse(Exception):
+    """Another daemon holds the state directory's lock."""
+
+
 class StateStore:
-    """The state directory: gains.json, audit.jsonl and run.json."""
+    """The state directory: gains.json, audit.jsonl, run.json and the lock file."""
 
     def __init__(self, state_dir: Path) -> None:
         self.state_dir = Path(state_dir)
         self.gains_path = self.state_dir / GAINS_FILE
         self.audit_path = self.state_dir / AUDIT_FILE
         self.run_path = self.state_dir / RUN_FILE
+        self.lock_path = self.state_dir / LOCK_FILE
+        self.lock_fd = -1  # held (flock) from `prepare` until this process and its bus process end
         self._started: dict[str, Any] = {}
 
-    def prepare(self) -> None:
+    def prepare(self, lock_wait_s: float = LOCK_WAIT_S) -> None:
+        """Create the directory and take its lock: two daemons writing one gains file and one
+        audit log would each make the other's acknowledgements false. A daemon that holds it is
+        refused at once; a lock whose daemon is gone is held by its bus process, which is
+        finishing its last writes: that is waited for, up to `lock_wait_s`."""
         self.state_dir.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        deadline = time.monotonic() + lock_wait_s
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+                if _alive(holder) or time.monotonic() >= deadline:
+                    os.close(fd)
+                    raise StateDirInUse(self._in_use(holder)) from None
+                time.sleep(LOCK_POLL_S)
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self.lock_fd = fd
+
+    def _in_use(self, holder: str) -> str:
+        who = f"pid {holder}" if _alive(holder) else f"the bus process of pid {holder}, which has ended"
+        return (f"state directory {self.state_dir} is in use by another ufmd ({who}; it holds {self.lock_path}): "
+                "stop that daemon first, or give this one another --state-dir")
 
     def load_gains(self, bounds: GainBounds) -> LoadedGains:
         path = self.gains_path
@@ -107,15 +169,15 @@ class StateStore:
             data = _read_record(path, GAINS_SCHEMA)
             gains = PidGains(data["kp"], data["ki"], data["kd"])
         except (OSError, ValueError, KeyError, TypeError) as exc:
-            return LoadedGains(None, f"{path}: unusable ({type(exc).__name__}: {exc})")
+            return LoadedGains(None, f"{path}: unusable, torn or not written by ufmd ({type(exc).__name__}: {exc})")
         problem = bounds.violation(gains)
         if problem:
             return LoadedGains(None, f"{path}: {problem}")
         return LoadedGains(gains, "", f"set {_local_time(data.get('saved_unix_s'))} by {data.get('requester') or '?'}")
 
-    def save_gains(self, gains: PidGains, cycle: int, requester: str = "") -> None:
+    def save_gains(self, gains: PidGains, requester: str = "") -> None:
         """Accepted gains, with who asked for them and when, for the next start to use and say."""
-        record = {"v": GAINS_SCHEMA, "kp": gains.kp, "ki": gains.ki, "kd": gains.kd, "cycle": cycle,
+        record = {"v": GAINS_SCHEMA, "kp": gains.kp, "ki": gains.ki, "kd": gains.kd,
                   "saved_unix_s": time.time(), "requester": requester}
         _write_record(self.gains_path, record)
 
@@ -150,11 +212,74 @@ class StateStore:
         _write_record(self.run_path, {**self._started, "end": end, "reason": reason, "ended_unix_s": time.time()})
 
     def append_audit(self, records: list[dict[str, Any]]) -> None:
-        lines = "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in records)
-        with open(self.audit_path, "a", encoding="utf-8") as f:
-            f.write(lines)
+        """Whole lines, fsync'ed; a write that fails (a full disk) is cut back off, so that it
+        leaves no torn record for the next line to follow."""
+        data = "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in records).encode()
+        fd = os.open(self.audit_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        try:
+            size = os.fstat(fd).st_size
+            try:
+                view = memoryview(data)
+                while view:
+                    view = view[os.write(fd, view):]
+                os.fsync(fd)
+            except OSError as exc:
+                exc.filename = exc.filename or str(self.audit_path)
+                _cut(fd, size)
+                raise
+        finally:
+            os.close(fd)
+
+    def cut_torn_audit(self) -> str:
+        """At start: a last record a crash cut short (no newline at the end, or a last line that
+        is not JSON) is cut off the audit log and kept in audit.jsonl.torn, so that the log holds
+        only whole records and the next one starts on a line of its own. Returns what was done,
+        for the log ("" when the log was whole)."""
+        path = self.audit_path
+        try:
+            with open(path, "rb") as f:
+                size = f.seek(0, os.SEEK_END)
+                start = max(0, size - TAIL_BYTES)
+                f.seek(start)
+                tail = f.read()
+        except FileNotFoundError:
+            return ""
+        keep = _whole_records_end(tail)
+        if keep == len(tail):
+            return ""
+        torn = tail[keep:]
+        torn_path = path.with_name(path.name + TORN_SUFFIX)
+        with open(torn_path, "ab") as f:
+            f.write(torn if torn.endswith(b"\n") else torn + b"\n")
             f.flush()
             os.fsync(f.fileno())
+        fd = os.open(path, os.O_WRONLY | os.O_CLOEXEC)
+        try:
+            _cut(fd, start + keep)
+        finally:
+            os.close(fd)
+        return (f"{path}: the last record was torn ({len(torn)} bytes at byte {start + keep}, a write cut short "
+                f"by a crash or a power loss): cut off and kept in {torn_path}; the {start + keep} bytes before it "
+                "are whole")
+
+
+def _cut(fd: int, size: int) -> None:
+    os.ftruncate(fd, size)
+    os.fsync(fd)
+
+
+def _whole_records_end(tail: bytes) -> int:
+    """Where the whole records of the end of an audit log end: after its last newline, unless
+    the line that newline ends is not JSON (then before that line)."""
+    end = tail.rfind(b"\n") + 1
+    if end < len(tail) or end == 0:
+        return end
+    start = tail.rfind(b"\n", 0, end - 1) + 1
+    try:
+        json.loads(tail[start:end])
+    except ValueError:
+        return start
+    return end
 
 
 def write_recording(path: Path, columns: Any, header: str) -> int:
@@ -217,32 +342,73 @@ class Recorder:
         return count, self.lost
 
 
+class Saving:
+    """One queued write, for whoever replies once it is done: `done()` once it is on disk or has
+    failed, and then `error` ("" when it is kept, else why not)."""
+
+    __slots__ = ("_done", "error")
+
+    def __init__(self) -> None:
+        self._done = threading.Event()
+        self.error = ""
+
+    def finish(self, error: str = "") -> None:
+        self.error = error
+        self._done.set()
+
+    def done(self) -> bool:
+        return self._done.is_set()
+
+    def wait(self, timeout_s: float) -> bool:
+        return self._done.wait(timeout_s)
+
+
+@dataclass(frozen=True)
+class _GainsWrite:
+    gains: PidGains | None  # None: forget them (a reset)
+    requester: str
+    saving: Saving
+
+
+@dataclass(frozen=True)
+class _AuditWrite:
+    record: dict[str, Any]
+    saving: Saving
+
+
 class IoWorker:
-    """One thread that runs queued I/O jobs in order; `submit` never blocks the caller."""
+    """One thread that writes the state directory in the order things were queued, and says
+    when each write is on disk (`on_done`, after each batch: the bus wakes on it)."""
 
     def __init__(self, store: StateStore, depth: int = 4096) -> None:
         self.store = store
-        self._queue: queue.Queue[Callable[[], None] | dict[str, Any] | None] = queue.Queue(maxsize=depth)
+        self.depth = depth
+        self._queue: queue.Queue[_GainsWrite | _AuditWrite | None] = queue.Queue(maxsize=depth)
         self._thread = threading.Thread(target=self._run, name="ufmd-io", daemon=True)
-        self.dropped = 0
-        self.failures = 0
+        self.on_done: Callable[[], None] | None = None
+        self.refused = 0  # gain sets refused because the queue was full
+        self.failures = 0  # batches whose write failed (each of their requests was told why)
 
     def start(self) -> None:
         self._thread.start()
 
-    def submit(self, job: Callable[[], None]) -> bool:
-        return self._offer(job)
-
-    def audit(self, record: dict[str, Any]) -> bool:
-        return self._offer(record)
-
-    def _offer(self, item: Callable[[], None] | dict[str, Any]) -> bool:
+    def save_gains(self, gains: PidGains | None, requester: str) -> Saving | None:
+        """Queue the gains for gains.json (None: remove it); never blocks (the control thread
+        calls it): None when the queue is full, and the request is refused."""
+        saving = Saving()
         try:
-            self._queue.put_nowait(item)
-            return True
+            self._queue.put_nowait(_GainsWrite(gains, requester, saving))
         except queue.Full:
-            self.dropped += 1
-            return False
+            self.refused += 1
+            return None
+        return saving
+
+    def audit(self, record: dict[str, Any]) -> Saving:
+        """Queue an audit record; waits while the queue is full (back-pressure on the bus, whose
+        requests wait meanwhile, and are refused as busy beyond its own queue)."""
+        saving = Saving()
+        self._queue.put(_AuditWrite(record, saving))
+        return saving
 
     def close(self, timeout_s: float = 5.0) -> None:
         """Finish what is queued, then stop."""
@@ -260,26 +426,31 @@ class IoWorker:
                 except queue.Empty:
                     break
             stop = self._process(batch)
+            if self.on_done is not None:
+                self.on_done()
             if stop:
                 return
 
-    def _process(self, batch: list[Any]) -> bool:
-        records: list[dict[str, Any]] = []
-        stop = False
-        for item in batch:
-            if item is None:
-                stop = True
-            elif isinstance(item, dict):
-                records.append(item)
+    def _process(self, batch: list[_GainsWrite | _AuditWrite | None]) -> bool:
+        audits = [item for item in batch if isinstance(item, _AuditWrite)]
+        gains = [item for item in batch if isinstance(item, _GainsWrite)]
+        if audits:
+            self._write([a.saving for a in audits], lambda: self.store.append_audit([a.record for a in audits]))
+        if gains:
+            last = gains[-1]  # the earlier ones of the batch are superseded before any is applied
+            if last.gains is None:
+                self._write([g.saving for g in gains], self.store.forget_gains)
             else:
-                self._guarded(item)
-        if records:
-            self._guarded(lambda: self.store.append_audit(records))
-        return stop
+                self._write([g.saving for g in gains], lambda: self.store.save_gains(last.gains, last.requester))
+        return None in batch
 
-    def _guarded(self, job: Callable[[], None]) -> None:
+    def _write(self, savings: list[Saving], write: Callable[[], None]) -> None:
+        error = ""
         try:
-            job()
+            write()
         except OSError as exc:
             self.failures += 1
-            log.error("state I/O failed: %s", exc)
+            error = io_error_text(exc)
+            log.error("state I/O failed: %s", error)
+        for saving in savings:
+            saving.finish(error)
