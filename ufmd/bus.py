@@ -198,9 +198,17 @@ class Bus:
         while self._arrived:
             _, query = self._arrived.popleft()
             self._reply(query, str(query.key_expr), messages.rejection("the daemon is stopping"), _format_asked(query))
-        for pending in self._pending.values():
-            self._reply(pending.query, pending.key, messages.rejection("the daemon is stopping"), pending.fmt)
-        self._pending.clear()
+        for request_id, pending in list(self._pending.items()):
+            if pending.reply is not None:  # applied: only its prediction is missing
+                pending.prediction = pending.prediction or LATE
+                self._answer(request_id)
+                continue
+            del self._pending[request_id]
+            if self.stopped:  # the control process answered all it had taken before it said goodbye
+                self._answer_for_the_loop(pending, "the daemon is stopping; not applied")
+            else:
+                self._answer_for_the_loop(pending, "the control process ended before it answered: the request may or "
+                                          "may not have been applied; ask for the status", "unknown")
         deadline = time.monotonic() + AUDIT_WAIT_S
         for answer in self._unaudited:  # their changes are made: the replies say so, once recorded
             answer.saving.wait(max(0.0, deadline - time.monotonic()))
@@ -438,8 +446,11 @@ class Bus:
 
     def _answer_for_the_loop(self, pending: _Pending, reason: str, result: str = "rejected") -> None:
         self.counters.unanswered += 1
+        body = messages.rejection(reason, state=self.status_snapshot["state"])
+        if result == "unknown":
+            body["in_doubt"] = True
         self._audit_and_reply({**pending.audit, "result": result, "reason": reason}, pending.query, pending.key,
-                              messages.rejection(reason, state=self.status_snapshot["state"]), pending.fmt)
+                              body, pending.fmt)
 
     # -- output -----------------------------------------------------------------------------
 
