@@ -10,7 +10,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator
 
 from ufmd.client import Client, ClientError
 
@@ -24,14 +24,14 @@ def free_port() -> int:
 
 
 class DaemonProcess:
-    def __init__(self, args: list[str], endpoint: str, log_path: Path) -> None:
+    def __init__(self, args: list[str], endpoint: str, log_path: Path, preexec_fn: Callable[[], None] | None = None) -> None:
         self.endpoint = endpoint
         self.log_path = log_path
         self._log = open(log_path, "w")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "ufmd", "run", *args],
             stdout=self._log, stderr=subprocess.STDOUT, cwd=REPO,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            env={**os.environ, "PYTHONUNBUFFERED": "1"}, preexec_fn=preexec_fn,
         )
 
     def client(self, timeout_s: float = 3.0) -> Client:
@@ -74,15 +74,16 @@ class DaemonProcess:
 @contextlib.contextmanager
 def running_daemon(
     tmp_path: Path, *extra: str, state_dir: Path | None = None, endpoint: str | None = None, state: str = "RUNNING",
+    preexec_fn: Callable[[], None] | None = None,
 ) -> Iterator[DaemonProcess]:
     """The daemon on the simulated rig, started with --autostart, once it reports `state`; with
     `endpoint`, the caller's configuration (in `extra`) opens it, else it listens on a free
-    loopback port."""
+    loopback port; `preexec_fn` runs in the child before the exec."""
     directory = state_dir or (tmp_path / "state")
     listen = [] if endpoint else ["--listen", endpoint := f"tcp/127.0.0.1:{free_port()}"]
     daemon = DaemonProcess(
         ["--sim", "--autostart", *listen, "--state-dir", str(directory), *extra],
-        endpoint, tmp_path / f"daemon-{time.monotonic_ns()}.log",
+        endpoint, tmp_path / f"daemon-{time.monotonic_ns()}.log", preexec_fn,
     )
     try:
         daemon.wait_ready(state=state)

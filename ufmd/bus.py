@@ -426,9 +426,12 @@ class Bus:
                     body["gains"] = self._active_gains()
             counter = "commands_accepted" if ok else ("gains_rejected" if pending.gains else "commands_rejected")
             setattr(self.counters, counter, getattr(self.counters, counter) + 1)
-        self._audit_and_reply({**pending.audit, "result": "accepted" if ok else "rejected",
-                               "reason": "" if ok else reply["detail"], "warning": warning, "cycle": reply["cycle"]},
-                              pending.query, pending.key, body, pending.fmt)
+        result = "accepted" if ok else "rejected"
+        if reply.get("in_doubt"):  # the daemon stopped as the gains were being saved
+            body["in_doubt"] = True
+            result = "unknown"
+        self._audit_and_reply({**pending.audit, "result": result, "reason": "" if ok else reply["detail"],
+                               "warning": warning, "cycle": reply["cycle"]}, pending.query, pending.key, body, pending.fmt)
 
     def _expire(self) -> None:
         if not self._pending:

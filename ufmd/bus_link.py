@@ -20,6 +20,7 @@ when the link closes. If it dies, the daemon starts a new one; the loop never wa
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import logging
 import subprocess
@@ -41,6 +42,7 @@ from ufmd.typed import ConfigError, build
 log = logging.getLogger("ufmd.bus")
 
 _COMMANDS: dict[str, type[Command]] = {"arm": Arm, "start": Start, "disarm": Disarm, "stop": Stop, "reset": Reset}
+FLUSH_RETRY_S = 0.001  # at the end, how often replies the link could not take are tried again
 START_TIMEOUT_S = 20.0  # the bus process's start-up: Python, Zenoh, the session and its keys
 
 
@@ -72,6 +74,7 @@ class BusLink:
         self._save_gains = save_gains
         self.link: Link | None = None
         self._pending: list[_Request] = []  # in the order they came
+        self._outbox: collections.deque[dict[str, Any]] = collections.deque()  # replies the link could not take yet
         self.bad_requests = 0
         self.lost_links = 0
         loop.on_transition = self._on_transition
@@ -80,6 +83,7 @@ class BusLink:
         """A new link (a new bus process): what the old one asked is answered by nobody, but a
         gain set being saved is still applied (the state directory and the loop agree)."""
         self.link = link
+        self._outbox.clear()
         for request in self._pending:
             request.answer = False
 
@@ -89,11 +93,12 @@ class BusLink:
         link = self.link
         if link is not None:
             try:
-                for _ in range(self.requests_per_cycle):
-                    message = link.receive_nowait()
-                    if message is None:
-                        break
-                    self._request(message)
+                if self._flush(link):  # replies first: while the bus cannot take them, no new requests
+                    for _ in range(self.requests_per_cycle):
+                        message = link.receive_nowait()
+                        if message is None:
+                            break
+                        self._request(message)
             except LinkClosed:
                 self._lost(link)
         if self._pending:
@@ -108,14 +113,14 @@ class BusLink:
             command = self._command(message)
         except (ConfigError, ValueError, KeyError, TypeError) as exc:  # the bus validated it: a bug, or a foreign peer
             self.bad_requests += 1
-            self._send(self._reply(message.get("id"), False, f"bad request: {exc}", self.loop.cycle_index))
+            self._send_reply(self._reply(message.get("id"), False, f"bad request: {exc}", self.loop.cycle_index))
             return
         if isinstance(command, SetGains) and self._save_gains is not None:
             requester, reset = str(message.get("requester", "")), bool(message.get("reset"))
             saving = self._save_gains(None if reset else command.gains, requester)
             if saving is None:
-                self._send(self._reply(message.get("id"), False, "not applied: the state directory's writer is "
-                                       "behind with earlier requests; try again", self.loop.cycle_index))
+                self._send_reply(self._reply(message.get("id"), False, "not applied: the state directory's writer is "
+                                             "behind with earlier requests; try again", self.loop.cycle_index))
                 return
             self._pending.append(_Request(message, command, saving))
             return
@@ -154,7 +159,26 @@ class BusLink:
 
     def _answer_one(self, request: _Request, ok: bool, detail: str, cycle: int, gains_revision: int = -1) -> None:
         if request.answer:
-            self._send(self._reply(request.message.get("id"), ok, detail, cycle, gains_revision))
+            self._send_reply(self._reply(request.message.get("id"), ok, detail, cycle, gains_revision))
+
+    def _send_reply(self, reply: dict[str, Any]) -> None:
+        """A reply is never dropped: one the link cannot take now waits in the outbox, in order."""
+        self._outbox.append(reply)
+        link = self.link
+        if link is not None:
+            try:
+                self._flush(link)
+            except LinkClosed:
+                self._lost(link)
+
+    def _flush(self, link: Link) -> bool:
+        """Send what the outbox holds, as far as the link takes it; True once it is empty."""
+        outbox = self._outbox
+        while outbox:
+            if not link.send(outbox[0]):
+                return False
+            outbox.popleft()
+        return True
 
     @staticmethod
     def _command(message: dict[str, Any]) -> Command:
@@ -208,8 +232,19 @@ class BusLink:
         self.loop.apply_inbox()
         self._answer()
         for request in self._pending:
-            self._answer_one(request, False, "the daemon is stopping", self.loop.cycle_index)
+            if request.saving is None:
+                self._answer_one(request, False, "the daemon is stopping", self.loop.cycle_index)
+            elif request.answer:  # the write may yet land: say so, never "not applied"
+                self._send_reply({**self._reply(request.message.get("id"), False, "the daemon is stopping while "
+                                                "these gains are being saved: the next start may use them",
+                                                self.loop.cycle_index), "in_doubt": True})
         self._pending = []
+        link = self.link
+        try:
+            while link is not None and not self._flush(link) and time.monotonic() < deadline:
+                time.sleep(FLUSH_RETRY_S)  # the bus process reads on until it has the goodbye
+        except LinkClosed:
+            self._lost(link)  # type: ignore[arg-type]
         self._send({"kind": "bye"})
 
 

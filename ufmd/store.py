@@ -54,8 +54,9 @@ def write_atomically(path: Path, data: bytes) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except OSError:
+    except OSError as exc:
         tmp.unlink(missing_ok=True)  # a full disk: leave no half file behind
+        exc.filename = str(path)  # the file that could not be written, not its temporary
         raise
     _fsync_directory(path.parent)
 
