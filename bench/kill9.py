@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import random
 import shutil
@@ -42,6 +43,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import msgpack
+import numpy as np
 import zenoh
 
 from false_faults import free_port
@@ -97,6 +99,8 @@ class Ledger:
 
     def __init__(self) -> None:
         self.outcome: dict[int, str] = {}  # index -> "acknowledged", "refused", "unanswered"
+        self.sent_s: dict[int, float] = {}  # index -> when it was sent (monotonic)
+        self.reply_s: list[float] = []  # how long each acknowledgement took, sent to received
         self.baseline = -1  # the set the last check found kept (-1: the configured gains)
         self.next_index = 0
 
@@ -229,6 +233,7 @@ def push_until(client: Client, ledger: Ledger, tally: Tally, window: int, kill_a
             payload = msgpack.packb({"v": 1, "kp": kp, "ki": ki, "kd": kd, "requester": f"kill9 #{index}"})
             in_flight[index] = client.ask(f"{PREFIX}/gains/set", payload)
             ledger.outcome[index] = "unanswered"
+            ledger.sent_s[index] = time.monotonic()
             tally.requests += 1
         for index, handler in list(in_flight.items()):
             answer = poll(handler)
@@ -245,6 +250,7 @@ def settle(ledger: Ledger, tally: Tally, index: int, answer: dict | None) -> Non
         return
     if answer.get("ok") and tuple(answer["gains"][k] for k in ("kp", "ki", "kd")) == gains_of(index):
         ledger.outcome[index] = "acknowledged"
+        ledger.reply_s.append(time.monotonic() - ledger.sent_s[index])
         tally.acknowledged += 1
     else:
         ledger.outcome[index] = "refused"
@@ -361,10 +367,9 @@ def check_restart(daemons: list[Daemon], client: Client, files: StateCheck, ledg
     return True
 
 
-def campaign(kills: int, seed: int, window: int, push_s: float, startup_every: int, work: Path) -> Tally:
+def campaign(kills: int, seed: int, window: int, push_s: float, startup_every: int, work: Path, ledger: Ledger) -> Tally:
     rng = random.Random(seed)
     tally = Tally()
-    ledger = Ledger()
     files = StateCheck(work / "state")
     (work / "logs").mkdir(parents=True)
     (work / "ufmd.toml").write_text(CONFIG)
@@ -420,17 +425,21 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="ufmd-kill9-"))
     started = time.monotonic()
-    tally = campaign(args.kills, args.seed, args.window, args.push_s, args.startup_every, work)
+    ledger = Ledger()
+    tally = campaign(args.kills, args.seed, args.window, args.push_s, args.startup_every, work, ledger)
     wall_s = time.monotonic() - started
     failed = bool(tally.problems)
+    p50_ms, p99_ms = (float(np.percentile(ledger.reply_s, q)) * 1e3 if ledger.reply_s else math.nan for q in (50, 99))
     if args.json:
-        print(json.dumps({**asdict(tally), "wall_s": round(wall_s, 1), "work": str(work) if failed else ""}))
+        print(json.dumps({**asdict(tally), "wall_s": round(wall_s, 1), "reply_p50_ms": round(p50_ms, 2),
+                          "reply_p99_ms": round(p99_ms, 2), "work": str(work) if failed else ""}))
     else:
         print(f"kill9: {tally.kills} kills ({tally.kills_in_start_up} while starting), seed {args.seed}, "
               f"window {args.window}, wall time {wall_s:.0f} s")
         print(f"requests {tally.requests}: acknowledged {tally.acknowledged}, refused {tally.refused}, "
               f"unanswered {tally.unanswered}; restarts that ran a set left unanswered: {tally.found_unanswered}; "
               f"torn audit tails cut at start: {tally.torn_tails}")
+        print(f"acknowledgement after sending ({args.window} in flight): p50 {p50_ms:.1f} ms, p99 {p99_ms:.1f} ms")
         print(f"corrupt files {tally.corrupt}, acknowledged changes lost {tally.acknowledged_lost}, "
               f"values never acknowledged {tally.never_acknowledged}")
         for problem in tally.problems[:20]:
