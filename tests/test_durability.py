@@ -6,6 +6,7 @@ kill -9 at random points loses nothing acknowledged (the short form of bench/kil
 from __future__ import annotations
 
 import collections
+import contextlib
 import ctypes
 import errno
 import json
@@ -16,6 +17,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Iterator
 
 import pytest
 
@@ -97,11 +99,21 @@ class LinkedLoop:
         self.system.hal.close()
 
 
-def test_a_gain_set_is_answered_once_saved_and_applied_only_after_the_save(tmp_path):
+@contextlib.contextmanager
+def held_rig(tmp_path: Path, depth: int = 4096) -> Iterator[tuple[HeldStore, LinkedLoop]]:
+    """A linked loop whose state directory holds every write until the test lets it go."""
     store = HeldStore(tmp_path)
-    rig = LinkedLoop(store)
+    rig = LinkedLoop(store, depth)
     store.loop = rig.loop
     try:
+        yield store, rig
+    finally:
+        store.release.set()
+        rig.close()
+
+
+def test_a_gain_set_is_answered_once_saved_and_applied_only_after_the_save(tmp_path):
+    with held_rig(tmp_path) as (store, rig):
         rig.ask_gains(1, NEW)
         rig.cycle_until(store.writing.is_set, "the save started")
         for _ in range(100):  # the disk holds the write: the loop runs on, nothing is answered
@@ -112,16 +124,10 @@ def test_a_gain_set_is_answered_once_saved_and_applied_only_after_the_save(tmp_p
         assert reply["ok"] and rig.loop.pid.gains == NEW
         assert store.loop_gains_when_saved == [OLD]  # on disk while the loop still ran the old gains
         assert store.load_gains(rig.system.config.gain_bounds).gains == NEW
-    finally:
-        store.release.set()
-        rig.close()
 
 
 def test_a_full_writer_queue_refuses_with_the_reason_and_gain_sets_apply_in_order(tmp_path):
-    store = HeldStore(tmp_path)
-    rig = LinkedLoop(store, depth=1)
-    store.loop = rig.loop
-    try:
+    with held_rig(tmp_path, depth=1) as (store, rig):
         rig.ask_gains(1, PidGains(5.0, 4.0, 0.6))
         rig.cycle_until(store.writing.is_set, "the first save started")  # taken off the queue
         rig.ask_gains(2, PidGains(5.5, 4.0, 0.6))  # waits in the queue
@@ -135,9 +141,6 @@ def test_a_full_writer_queue_refuses_with_the_reason_and_gain_sets_apply_in_orde
         assert replies[1]["ok"] and replies[2]["ok"] and replies[1]["gains_revision"] < replies[2]["gains_revision"]
         assert rig.loop.pid.gains == PidGains(5.5, 4.0, 0.6)
         assert store.load_gains(rig.system.config.gain_bounds).gains == PidGains(5.5, 4.0, 0.6)
-    finally:
-        store.release.set()
-        rig.close()
 
 
 def test_a_reply_the_link_cannot_take_waits_and_holds_new_requests_back(tmp_path):
@@ -162,10 +165,7 @@ def test_a_reply_the_link_cannot_take_waits_and_holds_new_requests_back(tmp_path
 
 
 def test_at_the_end_a_gain_set_being_saved_is_said_in_doubt_never_not_applied(tmp_path):
-    store = HeldStore(tmp_path)
-    rig = LinkedLoop(store)
-    store.loop = rig.loop
-    try:
+    with held_rig(tmp_path) as (store, rig):
         rig.ask_gains(1, NEW)
         rig.cycle_until(store.writing.is_set, "the save started")
         rig.link.close(saves_timeout_s=0.0)
@@ -174,9 +174,6 @@ def test_at_the_end_a_gain_set_being_saved_is_said_in_doubt_never_not_applied(tm
         store.release.set()
         rig.io.close()
         assert store.load_gains(rig.system.config.gain_bounds).gains == NEW
-    finally:
-        store.release.set()
-        rig.close()
 
 
 def test_a_gain_set_a_full_disk_cannot_keep_is_refused_with_the_reason_and_changes_nothing(tmp_path, monkeypatch):
