@@ -302,11 +302,11 @@ PR_CAPBSET_DROP = 24
 
 
 def _without_file_overrides() -> None:
-    """In the child, before the exec: root without the capabilities that ignore file modes."""
-    libc = ctypes.CDLL(None, use_errno=True)
+    """In the child, before the exec: root without the capabilities that ignore file modes (if
+    that is refused, the test sees it in the daemon's effective set, and skips)."""
+    libc = ctypes.CDLL(None)
     for cap in (CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH, CAP_FOWNER):
-        if libc.prctl(PR_CAPBSET_DROP, cap, 0, 0, 0) != 0:
-            raise OSError(ctypes.get_errno(), "prctl(PR_CAPBSET_DROP)")
+        libc.prctl(PR_CAPBSET_DROP, cap, 0, 0, 0)
 
 
 def _make_read_only(directory: Path, read_only: bool) -> None:
