@@ -83,6 +83,7 @@ class Tally:
     corrupt: int = 0
     acknowledged_lost: int = 0
     never_acknowledged: int = 0
+    refusals: dict[str, int] = field(default_factory=dict)  # reason -> how many
     problems: list[str] = field(default_factory=list)
 
     def problem(self, counter: str, text: str) -> None:
@@ -255,6 +256,8 @@ def settle(ledger: Ledger, tally: Tally, index: int, answer: dict | None) -> Non
     else:
         ledger.outcome[index] = "refused"
         tally.refused += 1
+        reason = str(answer.get("reason", ""))
+        tally.refusals[reason] = tally.refusals.get(reason, 0) + 1
 
 
 def drain(in_flight: dict[int, zenoh.Handler], ledger: Ledger, tally: Tally) -> None:
@@ -439,6 +442,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"requests {tally.requests}: acknowledged {tally.acknowledged}, refused {tally.refused}, "
               f"unanswered {tally.unanswered}; restarts that ran a set left unanswered: {tally.found_unanswered}; "
               f"torn audit tails cut at start: {tally.torn_tails}")
+        for reason, count in sorted(tally.refusals.items(), key=lambda item: -item[1]):
+            print(f"  refused {count}: {reason}")
         print(f"acknowledgement after sending ({args.window} in flight): p50 {p50_ms:.1f} ms, p99 {p99_ms:.1f} ms")
         print(f"corrupt files {tally.corrupt}, acknowledged changes lost {tally.acknowledged_lost}, "
               f"values never acknowledged {tally.never_acknowledged}")
