@@ -10,7 +10,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator
 
 from ufmd.client import Client, ClientError
 
@@ -27,14 +27,15 @@ class UfmdProcess:
     """`python -m ufmd ARGS`, its output in `log_path` (with `pipe_stdout`, stderr only: stdout is
     the caller's to read); `stop` always reaps it."""
 
-    def __init__(self, args: list[str], log_path: Path, pipe_stdout: bool = False) -> None:
+    def __init__(self, args: list[str], log_path: Path, pipe_stdout: bool = False,
+                 preexec_fn: Callable[[], None] | None = None) -> None:
         self.log_path = log_path
         self._log = open(log_path, "w")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "ufmd", *args],
             stdout=subprocess.PIPE if pipe_stdout else self._log,
             stderr=self._log if pipe_stdout else subprocess.STDOUT, cwd=REPO, text=pipe_stdout,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            env={**os.environ, "PYTHONUNBUFFERED": "1"}, preexec_fn=preexec_fn,
         )
 
     def stop(self, timeout_s: float = 20.0) -> int:
@@ -57,8 +58,8 @@ class UfmdProcess:
 
 
 class DaemonProcess(UfmdProcess):
-    def __init__(self, args: list[str], endpoint: str, log_path: Path) -> None:
-        super().__init__(["run", *args], log_path)
+    def __init__(self, args: list[str], endpoint: str, log_path: Path, preexec_fn: Callable[[], None] | None = None) -> None:
+        super().__init__(["run", *args], log_path, preexec_fn=preexec_fn)
         self.endpoint = endpoint
 
     def client(self, timeout_s: float = 3.0) -> Client:
@@ -84,15 +85,16 @@ class DaemonProcess(UfmdProcess):
 @contextlib.contextmanager
 def running_daemon(
     tmp_path: Path, *extra: str, state_dir: Path | None = None, endpoint: str | None = None, state: str = "RUNNING",
+    preexec_fn: Callable[[], None] | None = None,
 ) -> Iterator[DaemonProcess]:
     """The daemon on the simulated rig, started with --autostart, once it reports `state`; with
     `endpoint`, the caller's configuration (in `extra`) opens it, else it listens on a free
-    loopback port."""
+    loopback port; `preexec_fn` runs in the child before the exec."""
     directory = state_dir or (tmp_path / "state")
     listen = [] if endpoint else ["--listen", endpoint := f"tcp/127.0.0.1:{free_port()}"]
     daemon = DaemonProcess(
         ["--sim", "--autostart", *listen, "--state-dir", str(directory), *extra],
-        endpoint, tmp_path / f"daemon-{time.monotonic_ns()}.log",
+        endpoint, tmp_path / f"daemon-{time.monotonic_ns()}.log", preexec_fn,
     )
     try:
         daemon.wait_ready(state=state)
