@@ -12,7 +12,6 @@ back: a request from the network is data to judge, not code to trust.
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass
 from typing import Any, Literal, Mapping
 
@@ -20,7 +19,7 @@ import msgpack
 
 from ufmd.pid import GainBounds, PidGains
 from ufmd.reference import ReferenceConfig
-from ufmd.typed import ConfigError, build
+from ufmd.typed import ConfigError, build, number, shown
 
 SCHEMA_VERSION = 1
 MAX_TEXT_CHARS = 128
@@ -71,7 +70,7 @@ def _brief(exc: BaseException) -> str:
 def _check_version(message: Mapping[str, Any]) -> None:
     version = message.get("v")
     if version != SCHEMA_VERSION:
-        raise MessageError(f"v = {version!r}: this daemon speaks schema version {SCHEMA_VERSION}")
+        raise MessageError(f"v = {shown(version)}: this daemon speaks schema version {SCHEMA_VERSION}")
 
 
 def _check_fields(message: Mapping[str, Any], allowed: set[str]) -> None:
@@ -90,16 +89,10 @@ def _text(message: Mapping[str, Any], key: str) -> str:
 def _number(message: Mapping[str, Any], key: str) -> float:
     if key not in message:
         raise MessageError(f"missing field {key}")
-    value = message[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise MessageError(f"{key} = {value!r}: expected a number")
     try:
-        value = float(value)
-    except OverflowError:  # an integer too large for a float (JSON allows them)
-        raise MessageError(f"{key}: expected a finite number, got an integer of {len(str(value))} digits") from None
-    if not math.isfinite(value):
-        raise MessageError(f"{key} = {value!r}: expected a finite number")
-    return value
+        return number(message[key], key)
+    except ConfigError as exc:
+        raise MessageError(str(exc)) from None
 
 
 # -- gains --------------------------------------------------------------------------------------
@@ -158,7 +151,7 @@ REFERENCE_FIELDS = {"kind", "amplitude_rad", "start_s", "period_s", "frequency_h
 def parse_command_request(name: str, message: Mapping[str, Any] | None) -> tuple[dict[str, Any], str]:
     """The command's arguments (reference fields for `reference`) and the requester."""
     if name not in COMMANDS:
-        raise MessageError(f"unknown command {name!r}; known: {', '.join(COMMANDS)}")
+        raise MessageError(f"unknown command {shown(name)}; known: {', '.join(COMMANDS)}")
     if message is None:
         if name == "reference":
             raise MessageError("reference: expected a payload with at least 'kind'")

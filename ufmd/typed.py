@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import reprlib
 import types
 import typing
 from typing import Any, Literal, Mapping
@@ -18,10 +19,54 @@ class ConfigError(ValueError):
     """A value that cannot be used; the message says where and why."""
 
 
+class _Shown(reprlib.Repr):
+    """A repr bounded in length and depth: a value from a file or a request may be nested
+    deeper than Python's recursion limit or be an integer too long to print."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.maxlevel, self.maxstring, self.maxother, self.maxlong = 3, 40, 40, 40
+        self.maxlist = self.maxtuple = self.maxdict = self.maxset = 4
+
+    def repr_int(self, x: int, level: int) -> str:
+        if x.bit_length() > 64:
+            return f"an integer of {digits(x)} digits"
+        return repr(x)
+
+
+_SHOWN = _Shown()
+
+
+def shown(value: Any) -> str:
+    """`value` as an error message shows it: at most a line, whatever it is."""
+    return _SHOWN.repr(value)
+
+
+def digits(value: int) -> int:
+    """How many decimal digits `value` has, without printing it (Python refuses to print an
+    integer of more than 4300 digits)."""
+    count = max(1, math.floor(abs(value).bit_length() * math.log10(2)))
+    return count + (abs(value) >= 10**count)
+
+
+def number(value: Any, where: str) -> float:
+    """`value` as a finite float, or ConfigError naming `where`: booleans, strings and integers
+    too large for a float are refused."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{where} = {shown(value)}: expected a number")
+    try:
+        result = float(value)
+    except OverflowError:  # an integer too large for a float (JSON and TOML allow them)
+        raise ConfigError(f"{where}: expected a finite number, got an integer of {digits(value)} digits") from None
+    if not math.isfinite(result):
+        raise ConfigError(f"{where} = {shown(value)}: expected a finite number")
+    return result
+
+
 def build(cls: type, table: Mapping[str, Any], where: str) -> Any:
     """An instance of dataclass `cls` from a map; `where` is "file: [section]" or the like."""
     if not isinstance(table, Mapping):
-        raise ConfigError(f"{where}: expected a table, got {table!r}")
+        raise ConfigError(f"{where}: expected a table, got {shown(table)}")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(table) - set(fields))
@@ -51,7 +96,7 @@ def _coerce(hint: Any, value: Any, where: str) -> Any:
         return build(hint, value, f"{where} (table)")
     if origin is Literal:
         if value not in args:
-            raise ConfigError(f"{where} = {value!r}: expected one of {', '.join(map(repr, args))}")
+            raise ConfigError(f"{where} = {shown(value)}: expected one of {', '.join(map(repr, args))}")
         return value
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
@@ -64,33 +109,25 @@ def _coerce(hint: Any, value: Any, where: str) -> Any:
                 return _coerce(arg, value, where)
             except ConfigError as exc:
                 errors.append(str(exc))
-        raise ConfigError(errors[0] if errors else f"{where} = {value!r}: unexpected value")
+        raise ConfigError(errors[0] if errors else f"{where} = {shown(value)}: unexpected value")
     if origin is tuple:
         if not isinstance(value, list) or (args and args[-1] is not Ellipsis and len(value) != len(args)):
             expected = f"a list of {len(args)} values" if args and args[-1] is not Ellipsis else "a list"
-            raise ConfigError(f"{where} = {value!r}: expected {expected}")
+            raise ConfigError(f"{where} = {shown(value)}: expected {expected}")
         item_hints = [args[0]] * len(value) if args and args[-1] is Ellipsis else list(args)
         return tuple(_coerce(h, v, f"{where}[{i}]") for i, (h, v) in enumerate(zip(item_hints, value)))
     if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where} = {value!r}: expected a number")
-        try:
-            number = float(value)
-        except OverflowError:  # an integer too large for a float
-            raise ConfigError(f"{where}: expected a finite number, got an integer of {len(str(value))} digits") from None
-        if not math.isfinite(number):
-            raise ConfigError(f"{where} = {value!r}: expected a finite number")
-        return number
+        return number(value, where)
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where} = {value!r}: expected an integer")
+            raise ConfigError(f"{where} = {shown(value)}: expected an integer")
         return value
     if hint is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where} = {value!r}: expected true or false")
+            raise ConfigError(f"{where} = {shown(value)}: expected true or false")
         return value
     if hint is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where} = {value!r}: expected a string")
+            raise ConfigError(f"{where} = {shown(value)}: expected a string")
         return value
     raise ConfigError(f"{where}: cannot read a value of type {hint!r}")  # a programming error
