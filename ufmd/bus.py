@@ -39,6 +39,7 @@ import zenoh
 from ufmd import messages
 from ufmd.bus_config import BusConfig, Keys
 from ufmd.link import Link
+from ufmd.log_budget import LogBudget
 from ufmd.messages import Format, MessageError
 from ufmd.pid import GainBounds, PidGains
 from ufmd.predict import LATE, SKIPPED, Prediction, PredictionWorker
@@ -88,6 +89,11 @@ def _format_asked(query: zenoh.Query) -> Format:
     return "json" if query.parameters.get("format") == "json" else "msgpack"
 
 
+def _reply_format(raw: bytes | None, query: zenoh.Query) -> Format:
+    """JSON for a payload that looks like JSON, even malformed (its sender reads JSON), else as asked."""
+    return "json" if raw is not None and raw.lstrip()[:1] == b"{" else _format_asked(query)
+
+
 class Bus:
     def __init__(
         self,
@@ -133,6 +139,8 @@ class Bus:
         self._wake_r, self._wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
         self._batch_s = config.telemetry_batch * self.period_s
         self._next_wait_s = self._batch_s
+        self._log = LogBudget(log)
+        self._refused_busy_logged = 0
         self.stopped = False
 
     # -- set-up -----------------------------------------------------------------------------
@@ -158,8 +166,11 @@ class Bus:
         def arrived(query: zenoh.Query) -> None:
             if len(self._arrived) >= depth:
                 self.counters.refused_busy += 1
+                key = str(query.key_expr)
                 reason = f"the daemon's bus has {depth} requests waiting; try again"
-                self._reply(query, str(query.key_expr), messages.rejection(reason), _format_asked(query))
+                if self._audited(key):
+                    self._keep({"key": key, "result": "rejected", "reason": reason, "requester": ""})
+                self._reply(query, key, messages.rejection(reason), _format_asked(query))
                 return
             self._arrived.append((handle, query))
             self.wake()
@@ -186,6 +197,8 @@ class Bus:
         for pending in self._pending.values():
             self._reply(pending.query, pending.key, messages.rejection("the daemon is stopping"), pending.fmt)
         self._pending.clear()
+        self._log_refused_busy()
+        self._log.flush(everything=True)
 
     # -- the work -----------------------------------------------------------------------------
 
@@ -207,13 +220,36 @@ class Bus:
             try:
                 handle(query)
             except Exception as exc:  # a request must never take the bus down
-                log.exception("request on %s failed", query.key_expr)
-                self._reply(query, str(query.key_expr), messages.rejection(f"internal error: {type(exc).__name__}"),
-                            _format_asked(query))
+                self._failed(query, exc)
         if self.predictions is not None:
             self._predicted(self.predictions.done())
         self._publish_telemetry()
         self._expire()
+        self._log_refused_busy()
+        self._log.flush()
+
+    def _failed(self, query: zenoh.Query, exc: Exception) -> None:
+        """A bug met while serving a request: the asker still gets an answer, the audit a record
+        and the log the traceback (the first few of each type in a window; then a count)."""
+        key = str(query.key_expr)
+        self._log.log(f"{key} internal {type(exc).__name__}", logging.ERROR, "request on %s failed", key,
+                      exc_info=exc)
+        self._pending = {i: p for i, p in self._pending.items() if p.query is not query}
+        reason = f"internal error: {type(exc).__name__} (in the daemon's log); the request was not applied"
+        if self._audited(key):
+            self._keep({"key": key, "result": "rejected", "reason": reason, "requester": ""})
+        self._reply(query, key, messages.rejection(reason), _reply_format(self._payload(query), query))
+
+    def _audited(self, key: str) -> bool:
+        """Requests that may change something are audited; reads (gains, status) are not."""
+        return key not in (self.keys.gains, self.keys.status)
+
+    def _log_refused_busy(self) -> None:
+        """Requests refused in Zenoh's threads (the queue was full), logged from this one."""
+        refused = self.counters.refused_busy - self._refused_busy_logged
+        if refused:
+            self._refused_busy_logged += refused
+            self._log.log("busy", logging.WARNING, "%d request(s) refused: the bus's queue was full", refused)
 
     def _from_control(self, message: dict[str, Any]) -> None:
         kind = message["kind"]
@@ -263,7 +299,7 @@ class Bus:
         """Set and reset alike: decoded, judged, audited, predicted, forwarded to the loop."""
         raw = self._payload(query)
         old = self._active_gains()
-        fmt: Format = "json" if raw is not None and raw.lstrip()[:1] == b"{" else _format_asked(query)
+        fmt = _reply_format(raw, query)
         message: dict[str, Any] = {}
         try:
             if raw is not None:
@@ -321,7 +357,7 @@ class Bus:
         key = str(query.key_expr)
         name = key.rsplit("/", 1)[-1]
         raw = self._payload(query)
-        fmt = _format_asked(query)
+        fmt = _reply_format(raw, query)
         try:
             if not key.startswith(self.keys.prefix + "/cmd/") or any(c in name for c in "*$"):
                 raise MessageError(f"{key}: name one command, e.g. {self.keys.command('arm')}")
@@ -336,7 +372,7 @@ class Bus:
             self._reply(query, key, messages.rejection(str(exc), state=self.status_snapshot["state"]), fmt)
             return
         pending = _Pending(query, key, fmt, time.monotonic(), audit={
-            "key": key, "arguments": arguments, "requester": requester})
+            "key": key, "arguments": request.get("reference", {}), "requester": requester})
         self._forward(pending, request)
 
     def _forward(self, pending: _Pending, request: dict[str, Any]) -> None:
@@ -423,7 +459,14 @@ class Bus:
 
     def _reply(self, query: zenoh.Query, key: str, body: dict[str, Any], fmt: Format) -> None:
         try:
-            query.reply(key, messages.encode(body, fmt), encoding=messages.content_type(fmt))
+            payload = messages.encode(body, fmt)
+        except (ValueError, TypeError, OverflowError) as exc:  # a bug (a NaN for JSON, say); still an answer
+            self._log.log(f"{key} unencodable reply", logging.ERROR, "reply on %s cannot be encoded in %s: %s", key,
+                          fmt, exc)
+            payload = messages.encode(messages.rejection(
+                f"internal error: the reply cannot be encoded in {fmt} ({type(exc).__name__}); ask for the status"), fmt)
+        try:
+            query.reply(key, payload, encoding=messages.content_type(fmt))
         except Exception as exc:  # the querier may be gone; nothing to do but count it
             self.counters.publish_errors += 1
             log.debug("reply on %s failed: %s", key, exc)
@@ -487,21 +530,25 @@ class Bus:
         }
 
     def _audit(self, record: dict[str, Any]) -> None:
-        _log_request(record)
-        if self.audit_io is None:
-            return
-        self.audit_io.audit({"unix_s": time.time(), "cycle": self.status_snapshot["cycle"], **record})
+        self._log_request(record)
+        self._keep(record)
 
+    def _keep(self, record: dict[str, Any]) -> None:
+        """The request's audit record (any thread may call it: the worker's queue is its lock)."""
+        if self.audit_io is not None:
+            self.audit_io.audit({"unix_s": time.time(), "cycle": self.status_snapshot["cycle"], **record})
 
-def _log_request(record: dict[str, Any]) -> None:
-    """The daemon's log line of an audited request: every refusal, and every change of the gains
-    (accepted commands are logged by the control process, as the changes of state they make)."""
-    asked = f"{record['key']} from {record.get('requester') or '?'}"
-    if record["result"] != "accepted":
-        log.warning("%s %s: %s", asked, record["result"], record["reason"])
-    elif record.get("new"):
-        new = record["new"]
-        log.info("%s accepted: Kp=%g Ki=%g Kd=%g", asked, new["kp"], new["ki"], new["kd"])
+    def _log_request(self, record: dict[str, Any]) -> None:
+        """The daemon's log line of an audited request: every refusal (a flood of them counted,
+        not repeated), and every change of the gains (accepted commands are logged by the
+        control process, as the changes of state they make)."""
+        asked = f"{record['key']} from {record.get('requester') or '?'}"
+        if record["result"] != "accepted":
+            self._log.log(f"{record['key']} {record['result']}", logging.WARNING, "%s %s: %s", asked,
+                          record["result"], record["reason"])
+        elif record.get("new"):
+            new = record["new"]
+            log.info("%s accepted: Kp=%g Ki=%g Kd=%g", asked, new["kp"], new["ki"], new["kd"])
 
 
 def _finite_list(values: Any) -> list[float | None]:

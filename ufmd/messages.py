@@ -167,15 +167,16 @@ def parse_command_request(name: str, message: Mapping[str, Any] | None) -> tuple
 
 def command_request(name: str, arguments: Mapping[str, Any]) -> dict[str, Any]:
     """What the bus passes to the control loop for a command: its name and, for `reference`,
-    arguments that make a ReferenceConfig (whether the reference fits the rig's limits is the
-    loop's to judge, the one place that knows the active limits)."""
+    the arguments as the ReferenceConfig they make holds them (floats: an integer of JSON may be
+    too large for msgpack); whether the reference fits the rig's limits is the loop's to judge,
+    the one place that knows the active limits."""
     if name != "reference":
         return {"command": name}
     try:
-        build(ReferenceConfig, arguments, "reference")
+        config = build(ReferenceConfig, arguments, "reference")
     except ConfigError as exc:
         raise MessageError(str(exc)) from None
-    return {"command": name, "reference": dict(arguments)}
+    return {"command": name, "reference": {k: getattr(config, k) for k in arguments}}
 
 
 def command_reply(ok: bool, detail: str, cycle: int, state: str) -> dict[str, Any]:
