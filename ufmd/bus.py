@@ -339,7 +339,7 @@ class Bus:
                         self._answer(request_id)
 
     def _on_gains_get(self, query: zenoh.Query) -> None:
-        fmt = _format_asked(query)
+        fmt = _reply_format(self._payload(query), query)
         if query.payload is not None:
             body = messages.rejection(f"{self.keys.gains} is read-only: send set requests to {self.keys.gains_set}")
         else:

@@ -49,7 +49,7 @@ class LogBudget:
             window = self._windows[kind] = _Window(now_s)
         if window.logged < self.burst:
             window.logged += 1
-            self.logger.log(level, message, *args, exc_info=exc_info)
+            self.logger.log(level, message, *args, exc_info=exc_info, stacklevel=2)
             return
         window.held += 1
         window.level = max(window.level, level)
