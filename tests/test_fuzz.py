@@ -22,7 +22,7 @@ import scipy.io
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fuzzing import fuzz
+from fuzzing import fuzz, python_recursion_limit
 from ufmd import config as config_mod
 from ufmd import messages
 from ufmd.arx import ArxModel, ModelError
@@ -59,6 +59,8 @@ values = st.recursive(
     max_leaves=12,
 )
 names = st.sampled_from(NAMES) | st.text(max_size=8)
+#: Around the limits that matter: Python's recursion limit (1000) and msgpack's stack (1024).
+depths = st.sampled_from([990, 1000, 1010, 1023, 1024, 1025]) | st.integers(1, 3000)
 
 
 class Deep:
@@ -95,11 +97,13 @@ def _payload(fields: dict[str, Any], fmt: str) -> bytes:
 def request_payloads(draw: st.DrawFn) -> bytes:
     """A request as a client might send it, or nearly: a map of known and unknown fields with
     any values (huge integers and deep nesting included), in JSON or msgpack, sometimes mutated."""
-    fields = draw(st.dictionaries(names, values | st.integers(1, 3000).map(Deep), max_size=7))
+    fields = draw(st.dictionaries(names, values, max_size=6))
     if draw(st.booleans()):
         fields = {"v": messages.SCHEMA_VERSION, **fields}
+    if draw(st.booleans()):
+        fields[draw(st.sampled_from(NAMES))] = Deep(draw(depths))
     payload = _payload(fields, draw(st.sampled_from(["json", "msgpack"])))
-    for _ in range(draw(st.integers(0, 3))):
+    for _ in range(draw(st.sampled_from([0, 0, 0, 0, 1, 2]))):
         at = draw(st.integers(0, len(payload)))
         payload = payload[:at] + draw(st.binary(max_size=3)) + payload[at + draw(st.integers(0, 3)):]
     return payload
@@ -136,7 +140,8 @@ def _judge(payload: bytes) -> None:
 @fuzz()
 @given(payloads)
 def test_requests_decode_or_are_refused_with_message_error(payload):
-    _judge(payload)
+    with python_recursion_limit():
+        _judge(payload)
 
 
 BIG = "1" + "0" * 309  # 10**309: more than a float holds
@@ -251,7 +256,8 @@ AUDITED = {"gains/set", "gains/reset", *(f"cmd/{name}" for name in messages.COMM
 def test_the_bus_answers_and_audits_every_request(bus_under_test, key, payload, parameters):
     query = FakeQuery(f"ufm/rig1/{key}", payload, parameters)
     audited_before = len(bus_under_test.audit)
-    bus_under_test.ask(query)
+    with python_recursion_limit():
+        bus_under_test.ask(query)
     assert len(query.replies) == 1 and query.dropped
     _, body_bytes, encoding = query.replies[0]
     body = json.loads(body_bytes) if encoding == "application/json" else msgpack.unpackb(body_bytes)
