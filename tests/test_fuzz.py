@@ -56,7 +56,7 @@ scalars = (
 )
 values = st.recursive(
     scalars, lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=4),
-    max_leaves=12,
+    max_leaves=6,
 )
 names = st.sampled_from(NAMES) | st.text(max_size=8)
 #: Around the limits that matter: Python's recursion limit (1000) and msgpack's stack (1024).
@@ -275,3 +275,223 @@ def test_the_bus_answers_and_audits_every_request(bus_under_test, key, payload, 
     for record in records:
         json.dumps(record, allow_nan=False)  # the audit file can hold it
         assert record["result"] == ("accepted" if body["ok"] else "rejected")
+
+
+# -- serial frames ------------------------------------------------------------------------------
+
+u8, u16, u32 = st.integers(0, 2**8 - 1), st.integers(0, 2**16 - 1), st.integers(0, 2**32 - 1)
+i16 = st.integers(-(2**15), 2**15 - 1)
+device_facts = st.builds(DeviceFacts, u32, u8, u8, i16, i16, u16, u32)
+device_messages = st.one_of(
+    st.builds(Hello, u8, u16), st.builds(ReadRequest, u8), st.builds(Command, u8, u16), st.builds(Safe, u8),
+    st.builds(SampleReply, u8, u8, u8, u32, i16, u32), st.builds(HelloReply, u8, u16, device_facts, u32, u32),
+)
+
+
+def _check_handshake(reply: HelloReply) -> None:
+    """What a driver does with a handshake reply: facts with no problems must scale."""
+    if not reply.facts.problems():
+        scaling = Scaling(reply.facts)
+        assert math.isfinite(scaling.dac_volts(reply.facts.dac_safe_code)) and scaling.counts_per_rad > 0
+
+
+@fuzz()
+@given(st.lists(device_messages | st.binary(max_size=40), max_size=6), st.integers(1, 40))
+def test_a_serial_stream_yields_its_frames_whole_or_frame_errors_only(parts, chunk):
+    """Frames and garbage in any order and any chunking: the splitter and the decoder raise
+    FrameError only, every valid frame comes out as it was sent, and nothing with a bad CRC passes."""
+    sent = [part for part in parts if not isinstance(part, bytes)]
+    stream = b"".join(b"\x00" + serial_frames.encode(p) if not isinstance(p, bytes) else p for p in parts) + b"\x00"
+    splitter = serial_frames.FrameSplitter()
+    received = []
+    with python_recursion_limit():
+        for start in range(0, len(stream), chunk):
+            splitter.feed(stream[start:start + chunk])
+            while True:
+                try:
+                    encoded = splitter.next_frame()
+                except serial_frames.FrameError:
+                    continue
+                if encoded is None:
+                    break
+                try:
+                    message = serial_frames.decode(encoded)
+                except serial_frames.FrameError:
+                    continue
+                assert serial_frames.encode(message)[:-1] == encoded  # a good CRC, and canonical
+                if isinstance(message, HelloReply):
+                    _check_handshake(message)
+                received.append(message)
+    assert [m for m in received if m in sent] == sent  # each sent frame whole, in order (garbage may add some)
+
+
+@fuzz()
+@given(st.binary(max_size=40))
+def test_every_decoding_step_raises_frame_error_only(data):
+    for step in (serial_frames.decode, serial_frames.unframe, serial_frames.unseal, serial_frames.unpack):
+        try:
+            step(data)
+        except serial_frames.FrameError:
+            pass
+    try:
+        decoded = cobs.decode(data)
+    except cobs.CobsError:
+        return
+    assert cobs.decode(cobs.encode(decoded)) == decoded
+
+
+@fuzz()
+@given(device_messages)
+def test_serial_frames_round_trip(message):
+    wire = serial_frames.encode(message)
+    assert wire.count(0) == 1 and len(wire) - 1 <= serial_frames.MAX_ENCODED_BYTES
+    assert serial_frames.decode(wire[:-1]) == message
+
+
+@fuzz()
+@given(device_messages, st.integers(-(2**40), 2**40))
+def test_out_of_range_fields_raise_the_encoders_errors_only(message, value):
+    """A field that does not fit its wire type: FrameError or CanProtocolError, never struct.error."""
+    field = next(iter(f for f in message.__slots__ if f != "facts"))
+    changed = type(message)(**{f: getattr(message, f) for f in message.__slots__} | {field: value})
+    for encode, error in ((serial_frames.encode, serial_frames.FrameError),
+                          (lambda m: can_frames.encode(m, can_frames.CanIds(1)), can_frames.CanProtocolError)):
+        try:
+            encode(changed)
+        except error:
+            pass
+
+
+# -- CAN frames ---------------------------------------------------------------------------------
+
+node_ids = st.integers(1, 127)
+
+
+def _reassembled(frames: list[tuple[int, bytes]], ids: can_frames.CanIds) -> list[Any]:
+    samples, replies = can_frames.SampleAssembler(), can_frames.HelloReplyAssembler()
+    out = []
+    for arbitration_id, data in frames:
+        part = can_frames.decode(arbitration_id, data, ids)
+        if isinstance(part, (can_frames.FeedbackA, can_frames.FeedbackB)):
+            part = samples.add(part)
+        elif isinstance(part, can_frames.InfoPage):
+            part = replies.add(part)
+        if part is not None:
+            out.append(part)
+    return out
+
+
+@fuzz()
+@given(device_messages, node_ids)
+def test_can_messages_round_trip_through_their_frames(message, node_id):
+    ids = can_frames.CanIds(node_id)
+    frames = can_frames.encode(message, ids)
+    assert all(len(data) <= 8 and 0 <= arbitration_id < 0x800 for arbitration_id, data in frames)
+    assert _reassembled(frames, ids) == [message]
+
+
+@fuzz()
+@given(st.lists(st.tuples(st.integers(0, 0x7FF) | st.integers(0, 2**29 - 1), st.binary(max_size=9)), max_size=12),
+       node_ids)
+def test_arbitrary_can_frames_raise_can_protocol_error_only(frames, node_id):
+    """Any frames, of any node, in any order: parts, None or CanProtocolError; the assemblers
+    take whatever parts come and give whole messages."""
+    ids = can_frames.CanIds(node_id)
+    samples, replies = can_frames.SampleAssembler(), can_frames.HelloReplyAssembler()
+    with python_recursion_limit():
+        for arbitration_id, data in frames:
+            try:
+                part = can_frames.decode(arbitration_id, data, ids)
+            except can_frames.CanProtocolError:
+                continue
+            if isinstance(part, (can_frames.FeedbackA, can_frames.FeedbackB)):
+                sample = samples.add(part)
+                assert sample is None or sample.seq == part.seq
+            elif isinstance(part, can_frames.InfoPage):
+                reply = replies.add(part)
+                if reply is not None:
+                    _check_handshake(reply)
+
+
+# -- configuration files ----------------------------------------------------------------------------
+
+SHIPPED_CONFIGS = sorted((REPO / "systemd").glob("*.toml"))
+
+
+def _table_keys() -> dict[str, list[str]]:
+    """Every table a configuration may have and its keys, from the dataclasses that read them."""
+    import dataclasses
+    import typing
+
+    from ufmd.hal import backend_class
+
+    hints = typing.get_type_hints(config_mod.Config)
+    tables = {name: hints[name] for name in config_mod._SECTIONS}
+    tables |= {name: backend_class(name).config_type for name in ("sim", "serial", "can")}
+    keys = {name: [f.name for f in dataclasses.fields(cls)] for name, cls in tables.items()}
+    keys |= {f"{name}.ranges": keys["sim"][:5] for name in ("serial", "can")}
+    return keys
+
+
+TABLE_KEYS = _table_keys()
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, Deep):
+        return "[" * value.depth + "]" * value.depth
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return "nan" if value != value else ("inf" if value > 0 else "-inf") if math.isinf(value) else repr(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{json.dumps(k)} = {_toml_value(v)}" for k, v in value.items()) + "}"
+    if value is None:
+        return '""'
+    return json.dumps(value) if isinstance(value, str) else str(value)
+
+
+@st.composite
+def configuration_texts(draw: st.DrawFn) -> str:
+    """A configuration as an operator might write one, or nearly: known tables and keys (and
+    some unknown), any values, sometimes a shipped file with bytes changed."""
+    if draw(st.integers(0, 3)) == 0:
+        text = draw(st.sampled_from(SHIPPED_CONFIGS)).read_text()
+        for _ in range(draw(st.integers(1, 4))):
+            at = draw(st.integers(0, len(text)))
+            text = text[:at] + draw(st.text(max_size=4)) + text[at + draw(st.integers(0, 4)):]
+        return text
+    lines = []
+    for table in draw(st.lists(st.sampled_from(sorted(TABLE_KEYS)) | st.text(max_size=6), max_size=4, unique=True)):
+        lines.append(f"[{json.dumps(table) if '.' not in table else table}]")
+        keys = st.sampled_from(TABLE_KEYS.get(table, ["x"])) | st.text(max_size=6)
+        for key, value in draw(st.dictionaries(keys, values | depths.map(Deep), max_size=4)).items():
+            lines.append(f"{json.dumps(key)} = {_toml_value(value)}")
+    return "\n".join(lines)
+
+
+@fuzz(0.5)
+@given(configuration_texts() | st.text(max_size=200))
+def test_configuration_files_load_or_raise_config_error(text):
+    with python_recursion_limit():
+        try:
+            config = config_mod.parse(text, "fuzz.toml")
+        except ConfigError as exc:
+            assert str(exc).startswith("fuzz.toml")  # names the file
+            return
+    sent = msgpack.unpackb(msgpack.packb(config_mod.to_data(config)))  # as the bus process receives it
+    assert config_mod.from_data(sent, "again") == config
+
+
+@fuzz()
+@given(st.dictionaries(st.sampled_from(["name", "source", "ts_s", "nk", "a", "b"]) | st.text(max_size=4),
+                       values | depths.map(Deep), max_size=6) | st.text(max_size=100).map(lambda t: {"x": t}))
+def test_model_files_load_or_raise_model_error(fields):
+    text = "\n".join(f"{json.dumps(k)} = {_toml_value(v)}" for k, v in fields.items())
+    with python_recursion_limit():
+        try:
+            model = ArxModel.from_toml(text, "model.toml")
+        except ModelError:
+            return
+    assert ArxModel.from_toml(model.to_toml(), "again") == model

@@ -11,7 +11,6 @@ The sampling period is part of every model: a model is only meaningful at its ow
 from __future__ import annotations
 
 import math
-import tomllib
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +18,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ufmd.textfile import read_text
+from ufmd.textfile import read_text, toml_tables
+from ufmd.typed import ConfigError, number, shown
 
 
 class ModelError(ValueError):
@@ -29,6 +29,9 @@ class ModelError(ValueError):
 class ModelWarning(UserWarning):
     """A model loaded fine but is unstable, or its stability hangs on rounding."""
 
+
+#: The longest input delay a model may have (a file's `nk`; the delay's zeros are allocated).
+MAX_DELAY_SAMPLES = 10_000
 
 #: Relative perturbation used to judge whether a stability verdict survives rounding of the
 #: printed coefficients (four significant digits, as in the paper).
@@ -49,11 +52,15 @@ class ArxModel:
         object.__setattr__(self, "b", _finite_tuple(self.b, "b"))
         if len(self.b) == 0:
             raise ModelError("b: an ARX model needs at least one input coefficient")
-        if not isinstance(self.nk, int) or isinstance(self.nk, bool) or self.nk < 0:
-            raise ModelError(f"nk = {self.nk!r}: expected an integer delay >= 0")
-        if not (isinstance(self.ts_s, (int, float)) and math.isfinite(self.ts_s) and self.ts_s > 0):
-            raise ModelError(f"ts_s = {self.ts_s!r}: expected a sampling period > 0 in seconds")
-        object.__setattr__(self, "ts_s", float(self.ts_s))
+        if not isinstance(self.nk, int) or isinstance(self.nk, bool) or not 0 <= self.nk <= MAX_DELAY_SAMPLES:
+            raise ModelError(f"nk = {shown(self.nk)}: expected an integer delay of 0 .. {MAX_DELAY_SAMPLES} samples")
+        try:
+            ts_s = number(self.ts_s, "ts_s")
+        except ConfigError:  # not a finite number: refused below with the value
+            ts_s = math.nan
+        if not ts_s > 0:
+            raise ModelError(f"ts_s = {shown(self.ts_s)}: expected a sampling period > 0 in seconds")
+        object.__setattr__(self, "ts_s", ts_s)
 
     @property
     def na(self) -> int:
@@ -232,7 +239,7 @@ class ArxModel:
                 raise ModelError(f"{where}: missing key '{key}'")
         for key in ("a", "b"):
             if not isinstance(data[key], list):
-                raise ModelError(f"{where}: {key} = {data[key]!r}: expected a list of numbers")
+                raise ModelError(f"{where}: {key} = {shown(data[key])}: expected a list of numbers")
         try:
             return cls(
                 a=tuple(data["a"]),
@@ -247,11 +254,7 @@ class ArxModel:
 
     @classmethod
     def from_toml(cls, text: str, where: str = "<model>") -> ArxModel:
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ModelError(f"{where}: not valid TOML: {exc}") from None
-        return cls.from_mapping(data, where)
+        return cls.from_mapping(toml_tables(text, where, ModelError), where)
 
 
 def _transfer_function(a_mat: np.ndarray, b_col: np.ndarray, c_row: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -292,8 +295,8 @@ def regression_start(na: int, nb: int, nk: int) -> int:
 def _finite_tuple(values: Any, key: str) -> tuple[float, ...]:
     try:
         out = tuple(float(v) for v in values)
-    except (TypeError, ValueError):
-        raise ModelError(f"{key} = {values!r}: expected a list of numbers") from None
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an integer too large for a float
+        raise ModelError(f"{key} = {shown(values)}: expected a list of finite numbers") from None
     if not all(math.isfinite(v) for v in out):
         raise ModelError(f"{key} = {list(out)}: coefficients must be finite")
     return out

@@ -125,6 +125,8 @@ def unseal(sealed: bytes) -> bytes:
 
 def unpack(payload: bytes) -> Message:
     """The message in a payload whose CRC has been checked; FrameError for an unknown type or length."""
+    if not payload:
+        raise FrameError("empty payload: no type byte")
     kind = payload[0]
     layout = _LAYOUTS.get(kind)
     if layout is None:
