@@ -495,3 +495,98 @@ def test_model_files_load_or_raise_model_error(fields):
         except ModelError:
             return
     assert ArxModel.from_toml(model.to_toml(), "again") == model
+
+
+# -- data files read by identification ----------------------------------------------------------------
+
+cells = st.floats(allow_nan=True) .map(repr) | st.integers().map(str) | st.sampled_from(["t", "u", "y", "time", "", "nan",
+                                                                                          "1e999", "-", "x"])
+columns = st.sampled_from(["u", "y", "t", "time", "Ts"]) | st.integers(-2, 4)
+
+
+@st.composite
+def text_records(draw: st.DrawFn) -> bytes:
+    delimiter = draw(st.sampled_from([",", ";", "\t", " ", "  "]))
+    rows = draw(st.lists(st.lists(cells, min_size=1, max_size=4), max_size=8))
+    text = "\n".join(delimiter.join(row) for row in rows)
+    return (draw(st.sampled_from(["", "\ufeff", "# comment\n", "%\n"])) + text).encode()
+
+
+arrays = st.sampled_from([(1,), (5,), (2, 5), (5, 3), (1, 1), (0,), (3, 0)]).flatmap(
+    lambda shape: st.sampled_from(["float64", "int16", "uint8", "complex128"]).map(
+        lambda dtype: np.arange(math.prod(shape), dtype=dtype).reshape(shape) * (1.5 if dtype == "float64" else 1)))
+variables = st.dictionaries(st.sampled_from(["u", "y", "t", "Ts", "dt", "data", "m"]), arrays | st.just("text"),
+                            max_size=4)
+
+
+def _container(variables: dict[str, Any], suffix: str) -> bytes:
+    import io
+
+    buffer = io.BytesIO()
+    if suffix == ".mat":
+        scipy.io.savemat(buffer, variables)
+    else:
+        np.savez(buffer, **{k: np.asarray(v) for k, v in variables.items()})
+    return buffer.getvalue()
+
+
+@st.composite
+def data_files(draw: st.DrawFn) -> tuple[str, bytes]:
+    suffix = draw(st.sampled_from([".csv", ".dat", ".mat", ".npz"]))
+    if suffix in (".csv", ".dat"):
+        content = draw(text_records() | st.binary(max_size=40))
+    else:
+        content = _container(draw(variables), suffix) if draw(st.integers(0, 4)) else draw(st.binary(max_size=40))
+        for _ in range(draw(st.sampled_from([0, 0, 1, 2]))):
+            at = draw(st.integers(0, len(content)))
+            content = content[:at] + draw(st.binary(max_size=4)) + content[at + draw(st.integers(0, 8)):]
+    return suffix, content
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("fuzz-data")
+
+
+def _truncated_mat() -> bytes:
+    return _container({"u": np.arange(5.0), "y": np.arange(5.0)}, ".mat")[:20]
+
+
+#: Crashes of the readers that this fuzzing found and that are left to the readers' own work (its
+#: fix is not here): (exception type, file suffix) → a file that shows it. The fuzz test below lets
+#: these pass so that it finds new ones; each has its own expected failure, which passes once fixed.
+KNOWN_READER_CRASHES = {
+    (EOFError, ".npz"): b"",  # np.load of an empty file
+    (IndexError, ".mat"): _truncated_mat(),  # scipy.io.loadmat of a header cut short
+}
+
+
+@pytest.mark.xfail(reason="a reader crash found by fuzzing, left to the identification readers' work", strict=False)
+@pytest.mark.parametrize("kind", sorted(KNOWN_READER_CRASHES, key=str), ids=lambda kind: f"{kind[0].__name__}{kind[1]}")
+def test_known_reader_crashes_are_data_errors(data_dir, kind):
+    path = data_dir / f"known{kind[1]}"
+    path.write_bytes(KNOWN_READER_CRASHES[kind])
+    with pytest.raises(ident_data.DataError):
+        ident_data.load(path)
+
+
+@fuzz(0.5)
+@given(data_files(), st.builds(ident_data.Selection, st.none() | columns, st.none() | columns,
+                               st.none() | st.sampled_from(["data", "m", "u"]), st.none() | columns),
+       st.none() | st.floats())
+def test_data_files_load_or_raise_data_error(data_dir, file, selection, ts_s):
+    suffix, content = file
+    path = data_dir / f"record{suffix}"
+    path.write_bytes(content)
+    with python_recursion_limit():
+        try:
+            record = ident_data.load(path, selection, ts_s)
+        except ident_data.DataError as exc:
+            assert str(exc).startswith(str(path)) or str(exc).startswith("--ts")
+            return
+        except tuple(error for error, _ in KNOWN_READER_CRASHES) as exc:
+            if (type(exc), suffix) in KNOWN_READER_CRASHES:
+                return
+            raise
+    assert len(record.u) == len(record.y) and record.ts_s > 0
+    assert np.all(np.isfinite(record.u)) and np.all(np.isfinite(record.y))
