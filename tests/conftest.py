@@ -20,3 +20,14 @@ def _quiet_model_warnings():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ModelWarning)
         yield
+
+
+def pytest_terminal_summary(terminalreporter):
+    """The count of inputs each decoder was given by the fuzz tests (tests/fuzzing.py), if any ran."""
+    from fuzzing import TALLY
+
+    if TALLY:
+        terminalreporter.section("fuzz inputs per decoder")
+        for decoder, count in TALLY.items():
+            terminalreporter.write_line(f"{count:>12,}  {decoder}")
+        terminalreporter.write_line(f"{sum(TALLY.values()):>12,}  in all")

@@ -11,9 +11,11 @@ from __future__ import annotations
 import json
 import math
 import struct
+import subprocess
+import sys
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Any
+from typing import Any, Iterator
 
 import msgpack
 import numpy as np
@@ -22,7 +24,7 @@ import scipy.io
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fuzzing import fuzz, python_recursion_limit
+from fuzzing import MUTANTS, count, fuzz, inputs, python_recursion_limit
 from ufmd import config as config_mod
 from ufmd import messages
 from ufmd.arx import ArxModel, ModelError
@@ -110,6 +112,7 @@ def request_payloads(draw: st.DrawFn) -> bytes:
 
 
 payloads = request_payloads() | st.binary(max_size=300)
+seeds = st.integers(0, 2**32 - 1)  # of the mutants of an input (fuzzing.inputs)
 
 # -- Zenoh requests: the decoding and the judging ---------------------------------------------------
 
@@ -138,10 +141,11 @@ def _judge(payload: bytes) -> None:
 
 
 @fuzz()
-@given(payloads)
-def test_requests_decode_or_are_refused_with_message_error(payload):
+@given(payloads, seeds)
+def test_requests_decode_or_are_refused_with_message_error(payload, seed):
     with python_recursion_limit():
-        _judge(payload)
+        for each in inputs("Zenoh request payloads (decode and every parser)", payload, seed):
+            _judge(each)
 
 
 BIG = "1" + "0" * 309  # 10**309: more than a float holds
@@ -252,8 +256,14 @@ AUDITED = {"gains/set", "gains/reset", *(f"cmd/{name}" for name in messages.COMM
 
 
 @fuzz(0.5)
-@given(st.sampled_from(KEYS), st.none() | payloads, st.sampled_from([{}, {"format": "json"}]))
-def test_the_bus_answers_and_audits_every_request(bus_under_test, key, payload, parameters):
+@given(st.sampled_from(KEYS), st.none() | payloads, seeds, st.sampled_from([{}, {"format": "json"}]))
+def test_the_bus_answers_and_audits_every_request(bus_under_test, key, payload, seed, parameters):
+    asked = [None] if payload is None else inputs("Zenoh requests through the bus", payload, seed)
+    for each in asked:
+        _check_answered(bus_under_test, key, each, parameters)
+
+
+def _check_answered(bus_under_test: BusUnderTest, key: str, payload: bytes | None, parameters: dict) -> None:
     query = FakeQuery(f"ufm/rig1/{key}", payload, parameters)
     audited_before = len(bus_under_test.audit)
     with python_recursion_limit():
@@ -296,38 +306,52 @@ def _check_handshake(reply: HelloReply) -> None:
 
 
 @fuzz()
-@given(st.lists(device_messages | st.binary(max_size=40), max_size=6), st.integers(1, 40))
-def test_a_serial_stream_yields_its_frames_whole_or_frame_errors_only(parts, chunk):
+@given(st.lists(device_messages | st.binary(max_size=40), max_size=6), st.integers(1, 40), seeds)
+def test_a_serial_stream_yields_its_frames_whole_or_frame_errors_only(parts, chunk, seed):
     """Frames and garbage in any order and any chunking: the splitter and the decoder raise
     FrameError only, every valid frame comes out as it was sent, and nothing with a bad CRC passes."""
     sent = [part for part in parts if not isinstance(part, bytes)]
     stream = b"".join(b"\x00" + serial_frames.encode(p) if not isinstance(p, bytes) else p for p in parts) + b"\x00"
+    with python_recursion_limit():
+        streams = inputs("serial byte streams (splitter and frame decoder)", stream, seed)
+        received = _received(next(streams), chunk)
+        assert [m for m in received if m in sent] == sent  # each sent frame whole, in order (garbage may add some)
+        for damaged in streams:
+            _received(damaged, chunk)
+
+
+def _received(stream: bytes, chunk: int) -> list[Any]:
+    """The messages a driver gets from `stream` fed `chunk` bytes at a time; each one checked."""
     splitter = serial_frames.FrameSplitter()
     received = []
-    with python_recursion_limit():
-        for start in range(0, len(stream), chunk):
-            splitter.feed(stream[start:start + chunk])
-            while True:
-                try:
-                    encoded = splitter.next_frame()
-                except serial_frames.FrameError:
-                    continue
-                if encoded is None:
-                    break
-                try:
-                    message = serial_frames.decode(encoded)
-                except serial_frames.FrameError:
-                    continue
-                assert serial_frames.encode(message)[:-1] == encoded  # a good CRC, and canonical
-                if isinstance(message, HelloReply):
-                    _check_handshake(message)
-                received.append(message)
-    assert [m for m in received if m in sent] == sent  # each sent frame whole, in order (garbage may add some)
+    for start in range(0, len(stream), chunk):
+        splitter.feed(stream[start:start + chunk])
+        while True:
+            try:
+                encoded = splitter.next_frame()
+            except serial_frames.FrameError:
+                continue
+            if encoded is None:
+                break
+            try:
+                message = serial_frames.decode(encoded)
+            except serial_frames.FrameError:
+                continue
+            assert serial_frames.encode(message)[:-1] == encoded  # a good CRC, and canonical
+            if isinstance(message, HelloReply):
+                _check_handshake(message)
+            received.append(message)
+    return received
 
 
 @fuzz()
-@given(st.binary(max_size=40))
-def test_every_decoding_step_raises_frame_error_only(data):
+@given(st.binary(max_size=40), seeds)
+def test_every_decoding_step_raises_frame_error_only(data, seed):
+    for each in inputs("serial frames (each decoding step, COBS)", data, seed):
+        _check_decoding_steps(each)
+
+
+def _check_decoding_steps(data: bytes) -> None:
     for step in (serial_frames.decode, serial_frames.unframe, serial_frames.unseal, serial_frames.unpack):
         try:
             step(data)
@@ -343,6 +367,7 @@ def test_every_decoding_step_raises_frame_error_only(data):
 @fuzz()
 @given(device_messages)
 def test_serial_frames_round_trip(message):
+    count("serial frames (round trips)")
     wire = serial_frames.encode(message)
     assert wire.count(0) == 1 and len(wire) - 1 <= serial_frames.MAX_ENCODED_BYTES
     assert serial_frames.decode(wire[:-1]) == message
@@ -352,6 +377,7 @@ def test_serial_frames_round_trip(message):
 @given(device_messages, st.integers(-(2**40), 2**40))
 def test_out_of_range_fields_raise_the_encoders_errors_only(message, value):
     """A field that does not fit its wire type: FrameError or CanProtocolError, never struct.error."""
+    count("serial and CAN encoders (fields out of range)")
     field = next(iter(f for f in message.__slots__ if f != "facts"))
     changed = type(message)(**{f: getattr(message, f) for f in message.__slots__} | {field: value})
     for encode, error in ((serial_frames.encode, serial_frames.FrameError),
@@ -384,6 +410,7 @@ def _reassembled(frames: list[tuple[int, bytes]], ids: can_frames.CanIds) -> lis
 @fuzz()
 @given(device_messages, node_ids)
 def test_can_messages_round_trip_through_their_frames(message, node_id):
+    count("CAN frames (round trips)")
     ids = can_frames.CanIds(node_id)
     frames = can_frames.encode(message, ids)
     assert all(len(data) <= 8 and 0 <= arbitration_id < 0x800 for arbitration_id, data in frames)
@@ -400,6 +427,7 @@ def test_arbitrary_can_frames_raise_can_protocol_error_only(frames, node_id):
     samples, replies = can_frames.SampleAssembler(), can_frames.HelloReplyAssembler()
     with python_recursion_limit():
         for arbitration_id, data in frames:
+            count("CAN frames (decoder and assemblers)")
             try:
                 part = can_frames.decode(arbitration_id, data, ids)
             except can_frames.CanProtocolError:
@@ -471,30 +499,42 @@ def configuration_texts(draw: st.DrawFn) -> str:
     return "\n".join(lines)
 
 
+def _texts(decoder: str, text: str, seed: int) -> Iterator[str]:
+    """`text` and its mutants, as text (a byte that is not UTF-8 is the file reader's to refuse)."""
+    for each in inputs(decoder, text.encode(), seed):
+        yield each.decode("utf-8", errors="replace")
+
+
 @fuzz(0.5)
-@given(configuration_texts() | st.text(max_size=200))
-def test_configuration_files_load_or_raise_config_error(text):
+@given(configuration_texts() | st.text(max_size=200), seeds)
+def test_configuration_files_load_or_raise_config_error(text, seed):
     with python_recursion_limit():
-        try:
-            config = config_mod.parse(text, "fuzz.toml")
-        except ConfigError as exc:
-            assert str(exc).startswith("fuzz.toml")  # names the file
-            return
+        for each in _texts("configuration files (daemon and drivers)", text, seed):
+            _check_configuration(each)
+
+
+def _check_configuration(text: str) -> None:
+    try:
+        config = config_mod.parse(text, "fuzz.toml")
+    except ConfigError as exc:
+        assert str(exc).startswith("fuzz.toml")  # names the file
+        return
     sent = msgpack.unpackb(msgpack.packb(config_mod.to_data(config)))  # as the bus process receives it
     assert config_mod.from_data(sent, "again") == config
 
 
 @fuzz()
 @given(st.dictionaries(st.sampled_from(["name", "source", "ts_s", "nk", "a", "b"]) | st.text(max_size=4),
-                       values | depths.map(Deep), max_size=6) | st.text(max_size=100).map(lambda t: {"x": t}))
-def test_model_files_load_or_raise_model_error(fields):
+                       values | depths.map(Deep), max_size=6) | st.text(max_size=100).map(lambda t: {"x": t}), seeds)
+def test_model_files_load_or_raise_model_error(fields, seed):
     text = "\n".join(f"{json.dumps(k)} = {_toml_value(v)}" for k, v in fields.items())
     with python_recursion_limit():
-        try:
-            model = ArxModel.from_toml(text, "model.toml")
-        except ModelError:
-            return
-    assert ArxModel.from_toml(model.to_toml(), "again") == model
+        for each in _texts("model files (ARX)", text, seed):
+            try:
+                model = ArxModel.from_toml(each, "model.toml")
+            except ModelError:
+                continue
+            assert ArxModel.from_toml(model.to_toml(), "again") == model
 
 
 # -- data files read by identification ----------------------------------------------------------------
@@ -535,11 +575,11 @@ def data_files(draw: st.DrawFn) -> tuple[str, bytes]:
     suffix = draw(st.sampled_from([".csv", ".dat", ".mat", ".npz"]))
     if suffix in (".csv", ".dat"):
         content = draw(text_records() | st.binary(max_size=40))
+    elif suffix == ".mat":  # whole or cut short: a damaged one may crash the process (MAT_SEGFAULT)
+        content = _container(draw(variables), suffix) if draw(st.integers(0, 4)) else draw(st.binary(max_size=40))
+        content = content[:draw(st.integers(0, len(content)))] if draw(st.booleans()) else content
     else:
         content = _container(draw(variables), suffix) if draw(st.integers(0, 4)) else draw(st.binary(max_size=40))
-        for _ in range(draw(st.sampled_from([0, 0, 1, 2]))):
-            at = draw(st.integers(0, len(content)))
-            content = content[:at] + draw(st.binary(max_size=4)) + content[at + draw(st.integers(0, 8)):]
     return suffix, content
 
 
@@ -561,6 +601,23 @@ KNOWN_READER_CRASHES = {
 }
 
 
+#: A damaged MAT file on which scipy.io.loadmat (scipy 1.17.1) dies of SIGSEGV, found by fuzzing
+#: (a byte-mutated savemat output, cut to what still crashes): `ufmd identify` on it ends with a
+#: segmentation fault. Hence no byte-mutated .mat in the fuzz test below, which runs in-process.
+MAT_SEGFAULT = b"MATLAB 5.0 MAT-file".ljust(124, b" ") + b"\x00\x01IM" + bytes.fromhex(
+    "0e00000048000000060000000800000006080000000000000500000008000000010000000100000001000100790000080000000000000000")
+
+
+@pytest.mark.xfail(reason="scipy.io.loadmat dies of SIGSEGV on it; left to the identification readers' work",
+                   strict=False)
+def test_a_damaged_mat_file_is_a_data_error_not_a_crashed_process(data_dir):
+    path = data_dir / "segfault.mat"
+    path.write_bytes(MAT_SEGFAULT)
+    script = f"from ufmd.ident import data\ntry:\n    data.load({str(path)!r})\nexcept data.DataError:\n    pass"
+    finished = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=60)
+    assert finished.returncode == 0, finished.stderr.decode()[-500:]
+
+
 @pytest.mark.xfail(reason="a reader crash found by fuzzing, left to the identification readers' work", strict=False)
 @pytest.mark.parametrize("kind", sorted(KNOWN_READER_CRASHES, key=str), ids=lambda kind: f"{kind[0].__name__}{kind[1]}")
 def test_known_reader_crashes_are_data_errors(data_dir, kind):
@@ -573,20 +630,26 @@ def test_known_reader_crashes_are_data_errors(data_dir, kind):
 @fuzz(0.5)
 @given(data_files(), st.builds(ident_data.Selection, st.none() | columns, st.none() | columns,
                                st.none() | st.sampled_from(["data", "m", "u"]), st.none() | columns),
-       st.none() | st.floats())
-def test_data_files_load_or_raise_data_error(data_dir, file, selection, ts_s):
+       st.none() | st.floats(), seeds)
+def test_data_files_load_or_raise_data_error(data_dir, file, selection, ts_s, seed):
     suffix, content = file
     path = data_dir / f"record{suffix}"
-    path.write_bytes(content)
-    with python_recursion_limit():
-        try:
-            record = ident_data.load(path, selection, ts_s)
-        except ident_data.DataError as exc:
-            assert str(exc).startswith(str(path)) or str(exc).startswith("--ts")
+    mutants = 0 if suffix == ".mat" else MUTANTS
+    for each in inputs("identification data files (CSV, text, .mat, .npz)", content, seed, mutants):
+        path.write_bytes(each)
+        with python_recursion_limit():
+            _check_record(path, selection, ts_s)
+
+
+def _check_record(path: Path, selection: ident_data.Selection, ts_s: float | None) -> None:
+    try:
+        record = ident_data.load(path, selection, ts_s)
+    except ident_data.DataError as exc:
+        assert str(exc).startswith(str(path)) or str(exc).startswith("--ts")
+        return
+    except tuple(error for error, _ in KNOWN_READER_CRASHES) as exc:
+        if (type(exc), path.suffix) in KNOWN_READER_CRASHES:
             return
-        except tuple(error for error, _ in KNOWN_READER_CRASHES) as exc:
-            if (type(exc), suffix) in KNOWN_READER_CRASHES:
-                return
-            raise
+        raise
     assert len(record.u) == len(record.y) and record.ts_s > 0
     assert np.all(np.isfinite(record.u)) and np.all(np.isfinite(record.y))
