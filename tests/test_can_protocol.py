@@ -7,8 +7,6 @@ from pathlib import Path
 
 import cantools
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
 
 from ufmd.protocol.can_frames import (
     SYNC_ID,
@@ -84,24 +82,6 @@ def test_samples_pair_only_within_one_sync():
     assert assembler.add(a_old) is None
     assert assembler.add(b_new) is None  # seq 2 does not pair with seq 1
     assert assembler.add(a_new) == SampleReply(2, 0, 0, 20, 2, 200)
-
-
-@given(st.integers(0, 0x7FF), st.binary(max_size=8))
-def test_arbitrary_frames_raise_only_the_protocols_error(arbitration_id, data):
-    try:
-        part = decode(arbitration_id, data, NODE)
-    except CanProtocolError:
-        return
-    if part is not None and not isinstance(part, InfoPage):
-        assert _encode_part(part) == (arbitration_id, data)
-
-
-def _encode_part(part):
-    if isinstance(part, FeedbackA):
-        return encode(SampleReply(part.seq, part.command_seq, part.status, part.counts, 0, 0), NODE)[0]
-    if isinstance(part, FeedbackB):
-        return encode(SampleReply(part.seq, 0, 0, 0, part.accel_code, part.t_us), NODE)[1]
-    return encode(part, NODE)[0]
 
 
 def test_malformed_frames_say_what_is_wrong():

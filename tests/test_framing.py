@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from ufmd.protocol import cobs
@@ -19,7 +19,6 @@ from ufmd.protocol.serial_frames import (
     FrameSplitter,
     decode,
     encode,
-    unframe,
 )
 
 FACTS = DeviceFacts(8192, 16, 12, -10000, 10000, 2048, 50000)
@@ -104,47 +103,6 @@ def test_every_single_bit_error_is_detected(message):
                 continue  # the splitter would cut the frame in two here
             with pytest.raises(FrameError):
                 decode(bytes(damaged))
-
-
-@settings(max_examples=500)
-@given(st.binary(max_size=200))
-def test_decoding_arbitrary_bytes_raises_only_frame_error_and_never_passes_a_bad_crc(data):
-    splitter = FrameSplitter()
-    splitter.feed(data + b"\x00")
-    while True:
-        try:
-            encoded = splitter.next_frame()
-            if encoded is None:
-                break
-            message = decode(encoded)
-        except FrameError:
-            continue
-        sealed = unframe(encoded)
-        assert crc16(sealed) == 0  # payload ‖ CRC: the residue of a right CRC
-        assert encode(message)[:-1] == encoded
-
-
-@given(st.lists(st.sampled_from(MESSAGES), max_size=8), st.binary(max_size=40), st.integers(1, 17))
-def test_a_stream_resynchronises_after_garbage(messages, garbage, chunk):
-    """Whatever precedes them, frames after the next delimiter come out whole, in any chunking."""
-    stream = garbage + b"\x00" + b"".join(encode(m) for m in messages)
-    splitter = FrameSplitter()
-    decoded = []
-    for start in range(0, len(stream), chunk):
-        splitter.feed(stream[start : start + chunk])
-        while True:
-            try:
-                encoded = splitter.next_frame()
-            except FrameError:
-                continue
-            if encoded is None:
-                break
-            try:
-                decoded.append(decode(encoded))
-            except FrameError:
-                pass
-    if messages:
-        assert decoded[-len(messages) :] == messages
 
 
 def test_frame_errors_say_what_is_wrong():

@@ -39,7 +39,6 @@ from ufmd.protocol import can_frames, cobs, serial_frames
 from ufmd.protocol.facts import DeviceFacts
 from ufmd.protocol.messages import Command, Hello, HelloReply, ReadRequest, SampleReply, Safe
 from ufmd.protocol.scaling import Scaling
-from ufmd.reference import ReferenceConfig
 from ufmd.telemetry import TelemetryRing
 from ufmd.typed import ConfigError
 
@@ -407,6 +406,15 @@ def _reassembled(frames: list[tuple[int, bytes]], ids: can_frames.CanIds) -> lis
     return out
 
 
+def _frame_of(part: Any, ids: can_frames.CanIds) -> tuple[int, bytes]:
+    """The frame that carries `part` (a half of a sample is sent with the other half zero)."""
+    if isinstance(part, can_frames.FeedbackA):
+        return can_frames.encode(SampleReply(part.seq, part.command_seq, part.status, part.counts, 0, 0), ids)[0]
+    if isinstance(part, can_frames.FeedbackB):
+        return can_frames.encode(SampleReply(part.seq, 0, 0, 0, part.accel_code, part.t_us), ids)[1]
+    return can_frames.encode(part, ids)[0]
+
+
 @fuzz()
 @given(device_messages, node_ids)
 def test_can_messages_round_trip_through_their_frames(message, node_id):
@@ -432,6 +440,8 @@ def test_arbitrary_can_frames_raise_can_protocol_error_only(frames, node_id):
                 part = can_frames.decode(arbitration_id, data, ids)
             except can_frames.CanProtocolError:
                 continue
+            if part is not None and not isinstance(part, can_frames.InfoPage):
+                assert _frame_of(part, ids) == (arbitration_id, data)  # the only layout of its identifier
             if isinstance(part, (can_frames.FeedbackA, can_frames.FeedbackB)):
                 sample = samples.add(part)
                 assert sample is None or sample.seq == part.seq

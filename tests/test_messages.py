@@ -7,24 +7,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ufmd.messages import MessageError, command_request, decode, encode, parse_command_request, parse_gains_request
+from ufmd.messages import MessageError, command_request, decode, encode, parse_gains_request
 from ufmd.pid import GainBounds
 
 BOUNDS = GainBounds()
-
-
-@settings(max_examples=500, deadline=None)
-@given(st.binary(max_size=300))
-def test_arbitrary_bytes_never_raise_anything_but_message_error(payload):
-    try:
-        message, _ = decode(payload, 4096)
-    except MessageError:
-        return
-    for parse in (lambda m: parse_gains_request(m, BOUNDS), lambda m: parse_command_request("reference", m)):
-        try:
-            parse(message)
-        except MessageError:
-            pass
 
 
 json_values = st.recursive(
