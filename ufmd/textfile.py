@@ -27,6 +27,7 @@ def toml_tables(text: str, source: str, error: type[Exception]) -> dict[str, Any
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{source}: not valid TOML: {exc}") from None
     except ValueError as exc:  # tomllib lets int() refuse an integer of more than 4300 digits
-        raise error(f"{source}: not valid TOML: {exc}") from None
+        reason = str(exc).split(";")[0]  # without Python's advice to raise the limit
+        raise error(f"{source}: a number too long to read: {reason}") from None
     except RecursionError:  # tomllib parses nested arrays and inline tables recursively
         raise error(f"{source}: arrays or inline tables nested too deep to read") from None
