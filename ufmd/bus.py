@@ -9,7 +9,8 @@ Telemetry goes out with congestion control DROP: a slow subscriber loses batches
 gap in the sequence numbers), nobody waits. A change of state (a fault, a command) is published
 at once, in status and telemetry, with the reason. The audit log of every request, accepted or
 not, is written from here by an I/O thread, and every rejection and every change of the gains is
-in the daemon's log too.
+in the daemon's log too (a flood of rejections counted, not repeated: ufmd.log_budget). Every
+request gets an answer, a bug met while serving one included.
 
 Keys, under the prefix (default `ufm/<rig_id>`):
 
