@@ -73,10 +73,15 @@ def _check_version(message: Mapping[str, Any]) -> None:
         raise MessageError(f"v = {shown(version)}: this daemon speaks schema version {SCHEMA_VERSION}")
 
 
+MAX_NAMES_LISTED = 8
+
+
 def _check_fields(message: Mapping[str, Any], allowed: set[str]) -> None:
     unknown = sorted(str(k) for k in set(message) - allowed)
     if unknown:
-        raise MessageError(f"unknown field(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}")
+        listed = ", ".join(k if k.isidentifier() and len(k) <= 32 else shown(k) for k in unknown[:MAX_NAMES_LISTED])
+        more = f" and {len(unknown) - MAX_NAMES_LISTED} more" if len(unknown) > MAX_NAMES_LISTED else ""
+        raise MessageError(f"unknown field(s) {listed}{more}; allowed: {', '.join(sorted(allowed))}")
 
 
 def _text(message: Mapping[str, Any], key: str) -> str:
