@@ -602,12 +602,21 @@ def _truncated_mat() -> bytes:
     return _container({"u": np.arange(5.0), "y": np.arange(5.0)}, ".mat")[:20]
 
 
+def _npz_of_unknown_compression() -> bytes:
+    """An .npz whose first member says it is compressed by a method zipfile does not know."""
+    archive = bytearray(_container({"u": np.arange(5.0), "y": np.arange(5.0)}, ".npz"))
+    member = archive.index(b"PK\x01\x02")  # its entry in the central directory
+    archive[member + 10:member + 12] = (1).to_bytes(2, "little")  # method 1: "shrunk"
+    return bytes(archive)
+
+
 #: Crashes of the readers that this fuzzing found and that are left to the readers' own work (its
 #: fix is not here): (exception type, file suffix) → a file that shows it. The fuzz test below lets
 #: these pass so that it finds new ones; each has its own expected failure, which passes once fixed.
 KNOWN_READER_CRASHES = {
     (EOFError, ".npz"): b"",  # np.load of an empty file
     (IndexError, ".mat"): _truncated_mat(),  # scipy.io.loadmat of a header cut short
+    (NotImplementedError, ".npz"): _npz_of_unknown_compression(),  # zipfile, under np.load
 }
 
 

@@ -91,7 +91,7 @@ def from_data(data: Mapping[str, Any], source: str) -> Config:
         )
     hints = typing.get_type_hints(Config)
     sections = {name: build(hints[name], data[name], f"{source}: [{name}]") for name in _SECTIONS if name in data}
-    backend_tables = {name: data[name] for name in backend_names if name in data}
+    backend_tables = {name: _plain(_backend_table(name, data[name], source)) for name in backend_names if name in data}
     config = Config(source=source, backend_tables=backend_tables, **sections)
     problem = config.gain_bounds.violation(config.gains)
     if problem:
@@ -106,9 +106,20 @@ def from_data(data: Mapping[str, Any], source: str) -> Config:
 
 def to_data(config: Config) -> dict[str, Any]:
     """The configuration as plain maps, as `from_data` reads them (for the bus process)."""
-    data: dict[str, Any] = {name: dataclasses.asdict(getattr(config, name)) for name in _SECTIONS}
+    data: dict[str, Any] = {name: _plain(getattr(config, name)) for name in _SECTIONS}
     data.update(config.backend_tables)
     return data
+
+
+def _plain(value: Any) -> Any:
+    """A built table as TOML would give it: maps, lists and the coerced values (a float field
+    written as an integer becomes a float, which msgpack can carry to the bus process whatever
+    its size)."""
+    if dataclasses.is_dataclass(value):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, (tuple, list)):
+        return [_plain(v) for v in value]
+    return value
 
 
 def load(path: str | Path) -> Config:
@@ -141,3 +152,11 @@ def backend_config(config: Config) -> Any:
     except ValueError as exc:
         raise ConfigError(f"{config.source}: [hal] backend = {name!r}: {exc}") from None
     return build(cls.config_type, config.backend_tables.get(name, {}), f"{config.source}: [{name}]")
+
+
+def _backend_table(name: str, table: Any, source: str) -> Any:
+    """A backend's table built, whichever backend is chosen: [sim] is the twin's too, and a table
+    that cannot be used is refused now rather than when its backend is chosen."""
+    from ufmd.hal import backend_class
+
+    return build(backend_class(name).config_type, table, f"{source}: [{name}]")

@@ -15,6 +15,9 @@ import typing
 from typing import Any, Literal, Mapping
 
 
+INT_MIN, INT_MAX = -(2**63), 2**63 - 1
+
+
 class ConfigError(ValueError):
     """A value that cannot be used; the message says where and why."""
 
@@ -121,6 +124,8 @@ def _coerce(hint: Any, value: Any, where: str) -> Any:
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{where} = {shown(value)}: expected an integer")
+        if not INT_MIN <= value <= INT_MAX:  # what msgpack and C carry
+            raise ConfigError(f"{where} = {shown(value)}: expected an integer of at most 64 bits")
         return value
     if hint is bool:
         if not isinstance(value, bool):
