@@ -533,6 +533,14 @@ def _check_configuration(text: str) -> None:
     assert config_mod.from_data(sent, "again") == config
 
 
+def test_the_configurations_the_long_run_found_are_refused_or_reach_the_bus_process():
+    with pytest.raises(ConfigError, match=r"\[can\] node_id = an integer of 24 digits: expected an integer of at most 64"):
+        config_mod.parse("[can]\nnode_id = 100000000000000000000000", "fuzz.toml")  # an unused backend's table
+    config = config_mod.parse(f"[sim]\naccel_noise_mps2 = 1{'0' * 30}", "fuzz.toml")
+    sent = msgpack.unpackb(msgpack.packb(config_mod.to_data(config)))  # OverflowError before
+    assert sent["sim"]["accel_noise_mps2"] == 1e30
+
+
 @fuzz()
 @given(st.dictionaries(st.sampled_from(["name", "source", "ts_s", "nk", "a", "b"]) | st.text(max_size=4),
                        values | depths.map(Deep), max_size=6) | st.text(max_size=100).map(lambda t: {"x": t}), seeds)
