@@ -19,9 +19,13 @@ def messages_of(caplog) -> list[str]:
     return [record.getMessage() for record in caplog.records]
 
 
-def test_the_first_lines_of_a_kind_are_logged_and_the_rest_counted_when_the_window_ends(caplog):
+def budget_and_clock(burst: int) -> tuple[LogBudget, Clock]:
     clock = Clock()
-    budget = LogBudget(logging.getLogger("test.budget"), window_s=10.0, burst=3, clock=clock)
+    return LogBudget(logging.getLogger("test.budget"), window_s=10.0, burst=burst, clock=clock), clock
+
+
+def test_the_first_lines_of_a_kind_are_logged_and_the_rest_counted_when_the_window_ends(caplog):
+    budget, clock = budget_and_clock(burst=3)
     with caplog.at_level(logging.INFO, "test.budget"):
         for i in range(1000):
             budget.log("refusals", logging.WARNING, "refused %d", i)
@@ -34,8 +38,7 @@ def test_the_first_lines_of_a_kind_are_logged_and_the_rest_counted_when_the_wind
 
 
 def test_kinds_have_windows_of_their_own_and_a_new_window_logs_again(caplog):
-    clock = Clock()
-    budget = LogBudget(logging.getLogger("test.budget"), window_s=10.0, burst=1, clock=clock)
+    budget, clock = budget_and_clock(burst=1)
     with caplog.at_level(logging.INFO, "test.budget"):
         budget.log("a", logging.WARNING, "a1")
         budget.log("a", logging.WARNING, "a2")
@@ -46,8 +49,7 @@ def test_kinds_have_windows_of_their_own_and_a_new_window_logs_again(caplog):
 
 
 def test_flushing_everything_says_what_every_window_holds(caplog):
-    clock = Clock()
-    budget = LogBudget(logging.getLogger("test.budget"), window_s=10.0, burst=1, clock=clock)
+    budget, clock = budget_and_clock(burst=1)
     with caplog.at_level(logging.INFO, "test.budget"):
         budget.log("a", logging.WARNING, "a1")
         budget.log("a", logging.WARNING, "a2")
