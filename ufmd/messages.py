@@ -12,7 +12,6 @@ back: a request from the network is data to judge, not code to trust.
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass
 from typing import Any, Literal, Mapping
 
@@ -20,7 +19,7 @@ import msgpack
 
 from ufmd.pid import GainBounds, PidGains
 from ufmd.reference import ReferenceConfig
-from ufmd.typed import ConfigError, build
+from ufmd.typed import ConfigError, build, number, shown
 
 SCHEMA_VERSION = 1
 MAX_TEXT_CHARS = 128
@@ -71,13 +70,18 @@ def _brief(exc: BaseException) -> str:
 def _check_version(message: Mapping[str, Any]) -> None:
     version = message.get("v")
     if version != SCHEMA_VERSION:
-        raise MessageError(f"v = {version!r}: this daemon speaks schema version {SCHEMA_VERSION}")
+        raise MessageError(f"v = {shown(version)}: this daemon speaks schema version {SCHEMA_VERSION}")
+
+
+MAX_NAMES_LISTED = 8
 
 
 def _check_fields(message: Mapping[str, Any], allowed: set[str]) -> None:
     unknown = sorted(str(k) for k in set(message) - allowed)
     if unknown:
-        raise MessageError(f"unknown field(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}")
+        listed = ", ".join(k if k.isidentifier() and len(k) <= 32 else shown(k) for k in unknown[:MAX_NAMES_LISTED])
+        more = f" and {len(unknown) - MAX_NAMES_LISTED} more" if len(unknown) > MAX_NAMES_LISTED else ""
+        raise MessageError(f"unknown field(s) {listed}{more}; allowed: {', '.join(sorted(allowed))}")
 
 
 def _text(message: Mapping[str, Any], key: str) -> str:
@@ -90,16 +94,10 @@ def _text(message: Mapping[str, Any], key: str) -> str:
 def _number(message: Mapping[str, Any], key: str) -> float:
     if key not in message:
         raise MessageError(f"missing field {key}")
-    value = message[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise MessageError(f"{key} = {value!r}: expected a number")
     try:
-        value = float(value)
-    except OverflowError:  # an integer too large for a float (JSON allows them)
-        raise MessageError(f"{key}: expected a finite number, got an integer of {len(str(value))} digits") from None
-    if not math.isfinite(value):
-        raise MessageError(f"{key} = {value!r}: expected a finite number")
-    return value
+        return number(message[key], key)
+    except ConfigError as exc:
+        raise MessageError(str(exc)) from None
 
 
 # -- gains --------------------------------------------------------------------------------------
@@ -158,7 +156,7 @@ REFERENCE_FIELDS = {"kind", "amplitude_rad", "start_s", "period_s", "frequency_h
 def parse_command_request(name: str, message: Mapping[str, Any] | None) -> tuple[dict[str, Any], str]:
     """The command's arguments (reference fields for `reference`) and the requester."""
     if name not in COMMANDS:
-        raise MessageError(f"unknown command {name!r}; known: {', '.join(COMMANDS)}")
+        raise MessageError(f"unknown command {shown(name)}; known: {', '.join(COMMANDS)}")
     if message is None:
         if name == "reference":
             raise MessageError("reference: expected a payload with at least 'kind'")
@@ -174,15 +172,16 @@ def parse_command_request(name: str, message: Mapping[str, Any] | None) -> tuple
 
 def command_request(name: str, arguments: Mapping[str, Any]) -> dict[str, Any]:
     """What the bus passes to the control loop for a command: its name and, for `reference`,
-    arguments that make a ReferenceConfig (whether the reference fits the rig's limits is the
-    loop's to judge, the one place that knows the active limits)."""
+    the arguments as the ReferenceConfig they make holds them (floats: an integer of JSON may be
+    too large for msgpack); whether the reference fits the rig's limits is the loop's to judge,
+    the one place that knows the active limits."""
     if name != "reference":
         return {"command": name}
     try:
-        build(ReferenceConfig, arguments, "reference")
+        config = build(ReferenceConfig, arguments, "reference")
     except ConfigError as exc:
         raise MessageError(str(exc)) from None
-    return {"command": name, "reference": dict(arguments)}
+    return {"command": name, "reference": {k: getattr(config, k) for k in arguments}}
 
 
 def command_reply(ok: bool, detail: str, cycle: int, state: str) -> dict[str, Any]:
