@@ -78,9 +78,13 @@ def newest_draw(driver) -> dict | None:
 
 
 def fill_gains(driver, **values: str) -> None:
+    """As an operator types: the field keeps the focus from the selection to the last key (the
+    WebDriver's clear() blurs it, and a status arriving then refilled it: 'kp = 650')."""
+    from selenium.webdriver.common.keys import Keys
+
     for name, value in values.items():
         field = driver.find_element("id", f"gains-{name}")
-        field.clear()
+        field.send_keys(Keys.CONTROL, "a")
         field.send_keys(value)
 
 
