@@ -8,7 +8,13 @@
    clean, autostart is on);
 3. the loop stalled (SIGSTOP) past WatchdogSec: systemd kills and restarts it, and it comes up
    IDLE although autostart is on, saying why;
-4. a clean stop, with the summary and the confirmed safe output in the journal.
+4. the hardening holds: the daemon has the unit's two capabilities (those of them the
+   container has: CAP_SYS_NICE) and no other, and a probe run with
+   the unit's own sandbox (an ExecStartPost= added by a drop-in, tests/unit_probe.py) writes its
+   state directory but nowhere else the file modes would allow, and cannot open a packet
+   socket (its connection to a listening non-loopback address goes through: systemd in this
+   container does not attach the BPF filter of IPAddressDeny=, whose setting alone is checked);
+5. a clean stop, with the summary and the confirmed safe output in the journal.
 
 About 40 s; skipped where the container cannot run."""
 
@@ -28,6 +34,12 @@ pytestmark = pytest.mark.skipif(
 AUTOSTART = {r"^autostart = false": "autostart = true"}
 FAULT_AT_S = 3.0
 SCHEDULED_FAULT = f'\n[[sim.faults]]\nkind = "encoder-jump"\nat_s = {FAULT_AT_S}\nrad = 0.5\n'
+
+#: An address of the container's loopback interface that is not a loopback address, with a
+#: listener: only the unit's IPAddressAllow=localhost can keep the daemon's processes from it.
+PROBE_HOST, PROBE_PORT = "10.99.0.1", 7000
+#: The unit's CapabilityBoundingSet=: CAP_IPC_LOCK (14) and CAP_SYS_NICE (23).
+UNIT_CAPABILITIES = (1 << 14) | (1 << 23)
 
 # Every wait is bounded; each step prints a marker the test looks for.
 CHECK = f"""
@@ -68,6 +80,28 @@ timeout 30 sh -c 'until [ "$(systemctl show -p NRestarts --value ufmd)" = 1 ] &&
 echo "restarts $(prop NRestarts), pid $pid -> $(prop MainPID), $(prop ActiveState)"
 sleep 2
 echo "after the restart: state $(st)"
+echo "== hardening"
+grep -E '^Cap(Prm|Eff|Bnd|Amb):' /proc/$(prop MainPID)/status
+echo "container $(grep -E '^CapBnd:' /proc/1/status)"
+mkdir -p /var/ufmd-open && chmod 1777 /var/ufmd-open
+ip addr add {PROBE_HOST}/32 dev lo
+/usr/bin/python3 -c 'import pathlib, socket, time
+s = socket.create_server(("{PROBE_HOST}", {PROBE_PORT})); pathlib.Path("/run/probe-listening").touch(); time.sleep(60)' &
+listener=$!
+timeout 10 sh -c 'until [ -e /run/probe-listening ]; do sleep 0.1; done'
+mkdir -p /etc/systemd/system/ufmd.service.d
+cat > /etc/systemd/system/ufmd.service.d/probe.conf <<'END'
+[Service]
+ExecStartPost=/opt/ufmd/venv/bin/python /opt/ufmd/src/tests/unit_probe.py /var/ufmd-open {PROBE_HOST}:{PROBE_PORT}
+END
+systemctl daemon-reload
+timeout 30 systemctl restart ufmd
+echo "restarted with the probe: $(prop ActiveState)"
+journalctl -u ufmd --no-pager -o cat | grep '^probe:'
+systemctl show -p IPAddressDeny,IPAddressAllow ufmd
+kill $listener
+rm /etc/systemd/system/ufmd.service.d/probe.conf
+systemctl daemon-reload
 echo "== stop"
 timeout 30 systemctl stop ufmd
 echo "stop exit: $? $(prop Result) $(prop ExecMainStatus)"
@@ -115,6 +149,24 @@ def test_the_shipped_unit_latches_faults_restarts_idle_and_stops_cleanly_under_s
     restarted = re.search(r"restarts (\d+), pid (\d+) -> (\d+), (\w+)", watchdog)
     assert restarted and restarted.group(1) == "1" and restarted.group(2) != restarted.group(3), output
     assert "after the restart: state IDLE" in watchdog, output
+
+    hardening = section(output, "hardening")
+    # The container itself lacks CAP_IPC_LOCK (tests/systemd_container.py): the daemon has what
+    # the unit grants and the container has, and nothing else.
+    container = re.search(r"^container CapBnd:\s+([0-9a-f]+)$", hardening, re.M)
+    assert container, output
+    expected = f"{UNIT_CAPABILITIES & int(container.group(1), 16):016x}"
+    for capabilities in ("CapPrm", "CapEff", "CapBnd", "CapAmb"):
+        assert re.search(rf"^{capabilities}:\s+{expected}$", hardening, re.M), output
+    assert "restarted with the probe: active" in hardening, output
+    assert "probe: write /var/lib/ufmd: allowed" in hardening, output  # the state directory
+    assert "probe: write /var/ufmd-open: refused (EROFS)" in hardening, output  # ProtectSystem=strict
+    # IPAddressDeny= is a cgroup BPF filter, which systemd inside this container does not attach:
+    # the probe's connection goes through here, so only the unit's setting is checked.
+    ip_lists = dict(re.findall(r"^(IPAddress(?:Deny|Allow))=(.*)$", hardening, re.M))
+    assert set(ip_lists.get("IPAddressDeny", "").split()) == {"0.0.0.0/0", "::/0"}, output
+    assert set(ip_lists.get("IPAddressAllow", "").split()) == {"127.0.0.0/8", "::1/128"}, output
+    assert "probe: open an AF_PACKET socket: refused (EAFNOSUPPORT)" in hardening, output  # RestrictAddressFamilies=
 
     assert re.search(r"stop exit: 0 success 0", section(output, "stop")), output
     journal = section(output, "journal")
