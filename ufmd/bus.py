@@ -520,6 +520,7 @@ class Bus:
             "configured_gains": messages.gains_map(self.configured),
             "bus": self.counters.as_map(),
             "uptime_s": time.monotonic() - self._started_s,
+            **({"operator_endpoint": self.config.operator_endpoint} if self.config.operator_socket else {}),
         }
 
     def _audit_and_reply(self, record: dict[str, Any], query: zenoh.Query, key: str, body: dict[str, Any],

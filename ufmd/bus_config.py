@@ -7,6 +7,7 @@ import re
 from dataclasses import dataclass
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+OPERATOR_PROTOCOL = "unixsock-stream"
 _ENDPOINT = re.compile(r"[a-z][a-z0-9-]*/\S+")
 
 
@@ -24,6 +25,8 @@ class BusConfig:
     prefix: str = ""  # default: ufm/<rig_id>
     listen: tuple[str, ...] = (DEFAULT_ENDPOINT,)
     zenoh_config: str = ""  # a Zenoh JSON5 file (TLS, access control); its endpoints replace `listen`
+    operator_socket: str = ""  # a unix socket for operators (ufmd.local_access); "" : loopback operates
+    operator_group: str = ""  # the group (name or number) that may open it; "": the daemon's group
     telemetry_batch: int = 10  # samples per telemetry message
     status_interval_s: float = 1.0
     max_payload_bytes: int = 4096
@@ -36,12 +39,21 @@ class BusConfig:
         for name in ("telemetry_batch", "max_payload_bytes", "requests_per_cycle", "queue_depth"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} = {getattr(self, name)!r}: expected >= 1")
+        if self.operator_socket and not self.operator_socket.startswith("/"):
+            raise ValueError(f"operator_socket = {self.operator_socket!r}: expected an absolute path")
+        if self.operator_group and not self.operator_socket:
+            raise ValueError(f"operator_group = {self.operator_group!r}: needs operator_socket")
         if not self.status_interval_s > 0:
             raise ValueError(f"status_interval_s = {self.status_interval_s!r}: expected > 0")
 
     @property
     def key_prefix(self) -> str:
         return self.prefix or f"ufm/{self.rig_id}"
+
+    @property
+    def operator_endpoint(self) -> str:
+        """The operator socket as a client names it (`--connect`); "" without one."""
+        return f"{OPERATOR_PROTOCOL}/{self.operator_socket}" if self.operator_socket else ""
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,9 @@ import zenoh
 
 from ufmd import config as config_mod
 from ufmd.bus import Bus
+from ufmd.bus_config import BusConfig
 from ufmd.link import Link, LinkClosed
+from ufmd.local_access import add_operator_socket, grant_socket
 from ufmd.pid import PidGains
 from ufmd.predict import PredictionWorker, TripPredictor
 from ufmd.store import IoWorker, StateStore, io_error_text
@@ -59,8 +61,13 @@ def serve(link: Link, setup: dict, ring) -> int:
     config = config_mod.from_data(setup["config"], setup["source"])
     bus_config = config.bus
     where = bus_config.zenoh_config or ", ".join(bus_config.listen)
+    if bus_config.operator_socket:
+        where += f"; operators: {bus_config.operator_endpoint}"
     try:
-        session = zenoh.open(session_config("peer", listen=bus_config.listen, config_file=bus_config.zenoh_config))
+        session = open_session(bus_config)
+    except ValueError as exc:  # the operator socket's group
+        link.send({"kind": "failed", "reason": f"{config.source}: {exc}"})
+        return 1
     except Exception as exc:  # zenoh raises one exception type for every reason
         link.send({"kind": "failed", "reason": _session_failure(config.source, where, zenoh_error_text(exc))})
         return 1
@@ -92,6 +99,21 @@ def serve(link: Link, setup: dict, ring) -> int:
             if worker is not None:
                 worker.close()
     return 0
+
+
+def open_session(bus_config: BusConfig) -> zenoh.Session:
+    """The daemon's session, with the operator socket (ufmd.local_access) when one is configured."""
+    zenoh_config = session_config("peer", listen=bus_config.listen, config_file=bus_config.zenoh_config)
+    if not bus_config.operator_socket:
+        return zenoh.open(zenoh_config)
+    add_operator_socket(zenoh_config, bus_config)
+    session = zenoh.open(zenoh_config)
+    try:
+        grant_socket(bus_config)
+    except ValueError:
+        close_session(session)
+        raise
+    return session
 
 
 def _audit_writer(state_dir: str) -> IoWorker | None:

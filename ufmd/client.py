@@ -7,6 +7,7 @@ the daemon's msgpack replies.
 from __future__ import annotations
 
 import getpass
+import os
 import socket
 import threading
 import time
@@ -15,7 +16,7 @@ from typing import Any, Callable, TypeVar
 import zenoh
 
 from ufmd import messages
-from ufmd.bus_config import DEFAULT_ENDPOINT, Keys
+from ufmd.bus_config import DEFAULT_ENDPOINT, OPERATOR_PROTOCOL, Keys
 from ufmd.pid import PidGains
 from ufmd.zenoh_session import session_config, zenoh_error_text
 
@@ -25,6 +26,10 @@ T = TypeVar("T")
 
 class ClientError(RuntimeError):
     """No answer, or an answer that is not a message."""
+
+
+class AccessDenied(ClientError):
+    """The daemon answers this session, but its access control lets it only read."""
 
 
 def default_requester() -> str:
@@ -53,11 +58,20 @@ def interruptible(call: Callable[[], T]) -> T:
     return value
 
 
-def _connect_failure(connect: tuple[str, ...], reason: str) -> str:
+def _connect_failure(connect: tuple[str, ...], reason: str) -> ClientError:
     where = ", ".join(connect)
+    closed = [path for path in _socket_paths(connect) if os.path.exists(path) and not os.access(path, os.W_OK)]
+    if closed:
+        return AccessDenied(f"cannot connect to {', '.join(closed)}: permission denied: only members of the "
+                            "operator socket's group may open it (others may read over the daemon's loopback TCP endpoint)")
     if reason.startswith("Unable to connect"):
-        return f"no daemon answers at {where}: start one (ufmd run), or name its endpoint with --connect"
-    return f"cannot connect to {where}: {reason}"
+        return ClientError(f"no daemon answers at {where}: start one (ufmd run), or name its endpoint with --connect")
+    return ClientError(f"cannot connect to {where}: {reason}")
+
+
+def _socket_paths(connect: tuple[str, ...]) -> list[str]:
+    prefix = f"{OPERATOR_PROTOCOL}/"
+    return [endpoint.removeprefix(prefix) for endpoint in connect if endpoint.startswith(prefix)]
 
 
 class Client:
@@ -77,7 +91,7 @@ class Client:
         except ValueError as exc:  # the configuration file
             raise ClientError(str(exc)) from None
         except Exception as exc:  # zenoh.ZError for every reason: refused, TLS, bad config
-            raise ClientError(_connect_failure(connect, zenoh_error_text(exc))) from None
+            raise _connect_failure(connect, zenoh_error_text(exc)) from None
 
     def __enter__(self) -> Client:
         return self
@@ -102,10 +116,25 @@ class Client:
             return message
         where = ", ".join(self.endpoints)
         if time.monotonic() - asked_s < self.timeout_s / 2:  # Zenoh found nothing that serves the key
+            if key != self.keys.status:
+                self._raise_if_read_only(key)
             raise ClientError(f"{key}: no reply from {where}: nothing there serves it (another rig id? --rig names "
                               "it), or access control denies it to you")
         raise ClientError(f"{key}: no reply within {self.timeout_s:g} s from {where}: a busy daemon? "
                           "(--timeout waits longer)")
+
+    def _raise_if_read_only(self, key: str) -> None:
+        """AccessDenied when the daemon answers a status query on this session but not `key`:
+        its access control drops the query, without a reply (a Zenoh ACL answers nothing)."""
+        try:
+            status = self.ask(self.keys.status)
+        except ClientError:
+            return
+        where = ", ".join(self.endpoints)
+        operators = status.get("operator_endpoint")
+        how = f"operators connect with --connect {operators}" if operators else "operators need an operator's identity"
+        raise AccessDenied(f"{key}: refused: this connection ({where}) may only read (status, gains, telemetry); "
+                           f"{how}")
 
     def gains(self) -> dict[str, Any]:
         return self.ask(self.keys.gains)

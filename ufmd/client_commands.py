@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ufmd.bus_config import DEFAULT_ENDPOINT
-from ufmd.client import Client, ClientError, TelemetryTally
+from ufmd.client import AccessDenied, Client, ClientError, TelemetryTally
 from ufmd.columns import fit, width_of
 from ufmd.messages import COMMANDS, REFERENCE_FIELDS
 from ufmd.options import endpoint, positive_number
@@ -111,7 +111,7 @@ def _answer(args: argparse.Namespace, call) -> tuple[int, dict[str, Any] | None]
             answer = call(client)
     except ClientError as exc:
         print(f"ufmd: {exc}", file=sys.stderr)
-        return EXIT_NO_ANSWER, None
+        return (EXIT_REJECTED if isinstance(exc, AccessDenied) else EXIT_NO_ANSWER), None
     if args.json:
         print(json.dumps(answer, indent=2))
     return (0 if answer.get("ok", True) else EXIT_REJECTED), answer

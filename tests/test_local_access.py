@@ -1,0 +1,146 @@
+"""Who may act locally ([bus] operator_socket, ufmd.local_access): the operating system decides.
+
+A daemon on the simulated rig with an operator socket given to a group that exists nowhere on
+the machine (a numeric gid; no user or group is made), and clients run as another user by
+`setpriv`: outside the group they cannot open the socket, so cannot set gains or stop; inside
+it they can; over TCP on loopback anyone may read and is refused a gains set with the reason."""
+
+from __future__ import annotations
+
+import grp
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+
+import pytest
+import zenoh
+
+from daemon_process import REPO, running_daemon, wait_for
+from ufmd.bus_config import BusConfig, Keys
+from ufmd.client import AccessDenied
+from ufmd.local_access import add_operator_socket, group_id
+from ufmd.pid import PidGains
+
+NOBODY = 65534
+CLIENT_TIMEOUT_S = 60.0
+
+
+def unused_gid() -> int:
+    gid = 61000
+    while True:
+        try:
+            grp.getgrgid(gid)
+        except KeyError:
+            return gid
+        gid += 1
+
+
+def as_nobody(groups: list[str], *args: str) -> subprocess.CompletedProcess:
+    """`ufmd ARGS` as uid/gid 65534 with these supplementary groups (setpriv's options)."""
+    command = ["setpriv", f"--reuid={NOBODY}", f"--regid={NOBODY}", *groups, sys.executable, "-m", "ufmd", *args]
+    env = {"PATH": os.environ["PATH"], "HOME": "/", "USER": "nobody", "PYTHONDONTWRITEBYTECODE": "1"}
+    return subprocess.run(command, capture_output=True, text=True, cwd=REPO, env=env, timeout=CLIENT_TIMEOUT_S)
+
+
+@pytest.fixture
+def operator_daemon(tmp_path):
+    if os.geteuid() != 0 or shutil.which("setpriv") is None:
+        pytest.skip("running clients as another user needs root and setpriv")
+    folder = tempfile.mkdtemp(prefix="ufmd-operator-")  # under /tmp: every user may reach it
+    os.chmod(folder, 0o755)
+    socket_path = f"{folder}/operator.sock"
+    gid = unused_gid()
+    toml = tmp_path / "ufmd.toml"
+    toml.write_text(f'[bus]\noperator_socket = "{socket_path}"\noperator_group = "{gid}"\n')
+    try:
+        with running_daemon(tmp_path, "--config", str(toml)) as daemon:
+            yield daemon, f"unixsock-stream/{socket_path}", gid
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def gains_set(endpoint: str) -> list[str]:
+    return ["gains", "set", "--kp", "5", "--ki", "4", "--kd", "0.6", "--connect", endpoint, "--timeout", "10"]
+
+
+def test_the_socket_belongs_to_the_operator_group(operator_daemon):
+    daemon, endpoint, gid = operator_daemon
+    mode = os.stat(endpoint.removeprefix("unixsock-stream/"))
+    assert (mode.st_gid, mode.st_mode & 0o777) == (gid, 0o660)
+
+
+def test_outside_the_group_no_gains_set_and_no_stop(operator_daemon):
+    daemon, endpoint, gid = operator_daemon
+    with daemon.client() as viewer:
+        before = viewer.gains()["gains"]
+    for args in (gains_set(endpoint), ["cmd", "stop", "--connect", endpoint]):
+        refused = as_nobody(["--clear-groups"], *args)
+        assert refused.returncode == 1, refused
+        assert "permission denied: only members of the operator socket's group" in refused.stderr
+    for args in (gains_set(daemon.endpoint), ["cmd", "stop", "--connect", daemon.endpoint, "--timeout", "10"]):
+        refused = as_nobody(["--clear-groups"], *args)
+        assert refused.returncode == 1, refused
+        assert f"may only read (status, gains, telemetry); operators connect with --connect {endpoint}" in refused.stderr
+    with daemon.client() as viewer:
+        assert viewer.gains()["gains"] == before
+        assert viewer.status()["state"] == "RUNNING"
+
+
+def test_inside_the_group_gains_set_and_stop(operator_daemon):
+    daemon, endpoint, gid = operator_daemon
+    status = as_nobody([f"--groups={gid}"], "status", "--json", "--connect", endpoint)
+    assert status.returncode == 0, status
+    assert json.loads(status.stdout)["operator_endpoint"] == endpoint
+    accepted = as_nobody([f"--groups={gid}"], *gains_set(endpoint))
+    assert accepted.returncode == 0, accepted
+    with daemon.client() as viewer:
+        assert viewer.gains()["gains"] == {"kp": 5.0, "ki": 4.0, "kd": 0.6}
+    stopped = as_nobody([f"--groups={gid}"], "cmd", "stop", "--connect", endpoint)
+    assert stopped.returncode == 0, stopped
+    daemon.proc.wait(CLIENT_TIMEOUT_S)
+    assert daemon.proc.returncode == 0
+
+
+def test_a_viewer_on_loopback_reads_and_is_told_why_it_cannot_set(operator_daemon):
+    daemon, endpoint, gid = operator_daemon
+    with daemon.client(timeout_s=10.0) as viewer:
+        assert viewer.status()["state"] == "RUNNING"
+        subscriber = viewer.subscribe_telemetry()
+        assert viewer.decode_sample(wait_for(subscriber.try_recv, 10.0, "telemetry for the viewer"))["n"] >= 1
+        with pytest.raises(AccessDenied, match=f"may only read .*--connect {endpoint}"):
+            viewer.set_gains(PidGains(5.0, 4.0, 0.6))
+        with pytest.raises(AccessDenied, match="may only read"):
+            viewer.command("disarm")
+        assert viewer.status()["state"] == "RUNNING"
+
+
+def test_the_daemon_adds_its_access_control_unless_a_file_brings_one(tmp_path):
+    bus = BusConfig(operator_socket="/run/ufmd/operator.sock")
+    config = zenoh.Config()
+    config.insert_json5("listen/endpoints", '["tcp/127.0.0.1:7447"]')
+    add_operator_socket(config, bus)
+    assert json.loads(config.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447", bus.operator_endpoint]
+    acl = json.loads(config.get_json("access_control"))
+    operate = next(rule for rule in acl["rules"] if rule["id"] == "operate")
+    keys = Keys(bus.key_prefix)
+    assert operate["key_exprs"] == [keys.gains_set, keys.gains_reset, keys.commands]
+    assert [(p["subjects"], p["rules"]) for p in acl["policies"]] == [
+        (["operators"], ["read", "answer", "operate"]), (["viewers"], ["read", "answer"])]
+    own = tmp_path / "own.json5"
+    own.write_text('{ access_control: { enabled: true, default_permission: "allow" } }')
+    config = zenoh.Config.from_file(str(own))
+    add_operator_socket(config, bus)
+    assert json.loads(config.get_json("access_control"))["default_permission"] == "allow"
+
+
+def test_bad_operator_settings_are_refused_with_where():
+    with pytest.raises(ValueError, match="operator_socket = 'run/ufmd.sock': expected an absolute path"):
+        BusConfig(operator_socket="run/ufmd.sock")
+    with pytest.raises(ValueError, match="operator_group = 'ops': needs operator_socket"):
+        BusConfig(operator_group="ops")
+    with pytest.raises(ValueError, match=r"\[bus\] operator_group = 'no-such-group-ufmd': no such group"):
+        group_id("no-such-group-ufmd")
+    assert group_id("4242") == 4242

@@ -1,0 +1,85 @@
+"""Who may act locally: the operator socket, a Zenoh unix-socket endpoint whose file only the
+operator group may open, and the access-control list that gives operator rights (set and reset
+the gains, commands) to sessions over that socket alone; over TCP on loopback a session may
+only read (status, gains, telemetry).
+
+The operating system decides who reaches the socket (the file's group and mode 0660), so the
+right cannot be claimed. Zenoh does not tell the daemon which session sent a query, so the
+`requester` in the audit log is still what the client says.
+"""
+
+from __future__ import annotations
+
+import grp
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from ufmd.bus_config import OPERATOR_PROTOCOL, BusConfig, Keys
+
+SOCKET_MODE = 0o660
+
+
+def access_control(keys: Keys) -> dict[str, Any]:
+    """Default deny; reading for loopback TCP and the operator socket, operating for the socket."""
+    reads = ["query", "declare_subscriber", "liveliness_query", "declare_liveliness_subscriber"]
+    answers = ["put", "reply", "liveliness_token", "declare_queryable"]
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": [
+            {"id": "read", "permission": "allow", "flows": ["ingress"], "messages": reads,
+             "key_exprs": [keys.status, keys.gains, keys.telemetry, keys.alive]},
+            {"id": "answer", "permission": "allow", "flows": ["egress"], "messages": answers,
+             "key_exprs": [f"{keys.prefix}/**"]},
+            {"id": "operate", "permission": "allow", "flows": ["ingress"], "messages": ["query"],
+             "key_exprs": [keys.gains_set, keys.gains_reset, keys.commands]},
+        ],
+        "subjects": [
+            {"id": "operators", "link_protocols": [OPERATOR_PROTOCOL]},
+            {"id": "viewers", "link_protocols": ["tcp"], "interfaces": ["lo"]},
+        ],
+        "policies": [
+            {"rules": ["read", "answer", "operate"], "subjects": ["operators"]},
+            {"rules": ["read", "answer"], "subjects": ["viewers"]},
+        ],
+    }
+
+
+def add_operator_socket(config: zenoh.Config, bus_config: BusConfig) -> None:
+    """The operator socket's endpoint added to those `config` listens on, and this module's
+    access-control list unless `config` (a Zenoh file) enables one of its own."""
+    listen = json.loads(config.get_json("listen/endpoints"))
+    if isinstance(listen, dict):  # Zenoh's default: endpoints by mode
+        listen = listen.get("peer", [])
+    config.insert_json5("listen/endpoints", json.dumps([*listen, bus_config.operator_endpoint]))
+    if json.loads(config.get_json("access_control/enabled")) is not True:
+        config.insert_json5("access_control", json.dumps(access_control(Keys(bus_config.key_prefix))))
+
+
+def group_id(group: str) -> int:
+    """A group by name or number (`ufmd-operators`, `4242`)."""
+    if group.isdigit():
+        return int(group)
+    try:
+        return grp.getgrnam(group).gr_gid
+    except KeyError:
+        raise ValueError(f"[bus] operator_group = {group!r}: no such group") from None
+
+
+def grant_socket(bus_config: BusConfig) -> None:
+    """The socket file, made by Zenoh as the session opened (with the process's umask, which
+    keeps others out until now), given to the operator group with mode 0660."""
+    path = Path(bus_config.operator_socket)
+    try:
+        if bus_config.operator_group:
+            os.chown(path, -1, group_id(bus_config.operator_group))
+        os.chmod(path, SOCKET_MODE)
+    except OSError as exc:
+        raise ValueError(
+            f"[bus] operator_socket {path}: cannot give it to group {bus_config.operator_group!r} with mode "
+            f"{SOCKET_MODE:o}: {exc.strerror} (the daemon's user must be a member of that group)"
+        ) from None
