@@ -85,6 +85,7 @@ class Client:
         self.keys = Keys(prefix)
         self.timeout_s = timeout_s
         self.endpoints = connect
+        self.where = f"the endpoints of {zenoh_config}" if zenoh_config else ", ".join(connect)
         try:
             config = session_config("client", connect=connect, config_file=zenoh_config)
             self.session = interruptible(lambda: zenoh.open(config))
@@ -114,7 +115,7 @@ class Client:
                 raise ClientError(f"{key}: error reply: {reply.err.payload.to_bytes()!r}")
             message, _ = messages.decode(reply.ok.payload.to_bytes(), max_bytes=1 << 24)
             return message
-        where = ", ".join(self.endpoints)
+        where = self.where
         if time.monotonic() - asked_s < self.timeout_s / 2:  # Zenoh found nothing that serves the key
             if key != self.keys.status:
                 self._raise_if_read_only(key)
@@ -130,11 +131,11 @@ class Client:
             status = self.ask(self.keys.status)
         except ClientError:
             return
-        where = ", ".join(self.endpoints)
         operators = status.get("operator_endpoint")
-        how = f"operators connect with --connect {operators}" if operators else "operators need an operator's identity"
-        raise AccessDenied(f"{key}: refused: this connection ({where}) may only read (status, gains, telemetry); "
-                           f"{how}")
+        how = (f"operators connect with --connect {operators} on the daemon's machine" if operators
+               else "operators need an operator's identity")
+        raise AccessDenied(f"{key}: refused: this connection ({self.where}) may only read (status, gains, "
+                           f"telemetry); {how}")
 
     def gains(self) -> dict[str, Any]:
         return self.ask(self.keys.gains)
