@@ -10,21 +10,25 @@ from __future__ import annotations
 import grp
 import json
 import os
+import pwd
 import shutil
 import subprocess
 import sys
 import tempfile
+from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 import zenoh
 
-from daemon_process import REPO, running_daemon, wait_for
+from daemon_process import REPO, DaemonProcess, running_daemon, wait_for
 from ufmd.bus_config import BusConfig, Keys
 from ufmd.client import AccessDenied
 from ufmd.local_access import add_operator_socket, group_id
 from ufmd.pid import PidGains
 
 NOBODY = 65534
+CLAIMED_USER = "mallory"  # what the clients run as nobody say they are (requester = $USER@host)
 CLIENT_TIMEOUT_S = 60.0
 
 
@@ -41,8 +45,16 @@ def unused_gid() -> int:
 def as_nobody(groups: list[str], *args: str) -> subprocess.CompletedProcess:
     """`ufmd ARGS` as uid/gid 65534 with these supplementary groups (setpriv's options)."""
     command = ["setpriv", f"--reuid={NOBODY}", f"--regid={NOBODY}", *groups, sys.executable, "-m", "ufmd", *args]
-    env = {"PATH": os.environ["PATH"], "HOME": "/", "USER": "nobody", "PYTHONDONTWRITEBYTECODE": "1"}
+    env = {"PATH": os.environ["PATH"], "HOME": "/", "USER": CLAIMED_USER, "PYTHONDONTWRITEBYTECODE": "1"}
     return subprocess.run(command, capture_output=True, text=True, cwd=REPO, env=env, timeout=CLIENT_TIMEOUT_S)
+
+
+@dataclass(frozen=True)
+class Rig:
+    daemon: DaemonProcess
+    endpoint: str  # the operator socket's
+    gid: int  # the operator group's
+    state_dir: Path
 
 
 @pytest.fixture
@@ -56,8 +68,8 @@ def operator_daemon(tmp_path):
     toml = tmp_path / "ufmd.toml"
     toml.write_text(f'[bus]\noperator_socket = "{socket_path}"\noperator_group = "{gid}"\n')
     try:
-        with running_daemon(tmp_path, "--config", str(toml)) as daemon:
-            yield daemon, f"unixsock-stream/{socket_path}", gid
+        with running_daemon(tmp_path, "--config", str(toml), state_dir=tmp_path / "state") as daemon:
+            yield Rig(daemon, f"unixsock-stream/{socket_path}", gid, tmp_path / "state")
     finally:
         shutil.rmtree(folder, ignore_errors=True)
 
@@ -67,13 +79,13 @@ def gains_set(endpoint: str) -> list[str]:
 
 
 def test_the_socket_belongs_to_the_operator_group(operator_daemon):
-    daemon, endpoint, gid = operator_daemon
+    daemon, endpoint, gid = operator_daemon.daemon, operator_daemon.endpoint, operator_daemon.gid
     mode = os.stat(endpoint.removeprefix("unixsock-stream/"))
     assert (mode.st_gid, mode.st_mode & 0o777) == (gid, 0o660)
 
 
 def test_outside_the_group_no_gains_set_and_no_stop(operator_daemon):
-    daemon, endpoint, gid = operator_daemon
+    daemon, endpoint, gid = operator_daemon.daemon, operator_daemon.endpoint, operator_daemon.gid
     with daemon.client() as viewer:
         before = viewer.gains()["gains"]
     for args in (gains_set(endpoint), ["cmd", "stop", "--connect", endpoint]):
@@ -90,7 +102,7 @@ def test_outside_the_group_no_gains_set_and_no_stop(operator_daemon):
 
 
 def test_inside_the_group_gains_set_and_stop(operator_daemon):
-    daemon, endpoint, gid = operator_daemon
+    daemon, endpoint, gid = operator_daemon.daemon, operator_daemon.endpoint, operator_daemon.gid
     status = as_nobody([f"--groups={gid}"], "status", "--json", "--connect", endpoint)
     assert status.returncode == 0, status
     assert json.loads(status.stdout)["operator_endpoint"] == endpoint
@@ -98,6 +110,10 @@ def test_inside_the_group_gains_set_and_stop(operator_daemon):
     assert accepted.returncode == 0, accepted
     with daemon.client() as viewer:
         assert viewer.gains()["gains"] == {"kp": 5.0, "ki": 4.0, "kd": 0.6}
+    records = [json.loads(line) for line in (operator_daemon.state_dir / "audit.jsonl").read_text().splitlines()]
+    record = next(r for r in records if r["key"].endswith("/gains/set"))
+    assert record["requester"].startswith(f"{CLAIMED_USER}@")  # claimed
+    assert record["operator_socket_users"] == [pwd.getpwuid(NOBODY).pw_name]  # the kernel's word
     stopped = as_nobody([f"--groups={gid}"], "cmd", "stop", "--connect", endpoint)
     assert stopped.returncode == 0, stopped
     daemon.proc.wait(CLIENT_TIMEOUT_S)
@@ -105,7 +121,7 @@ def test_inside_the_group_gains_set_and_stop(operator_daemon):
 
 
 def test_a_viewer_on_loopback_reads_and_is_told_why_it_cannot_set(operator_daemon):
-    daemon, endpoint, gid = operator_daemon
+    daemon, endpoint, gid = operator_daemon.daemon, operator_daemon.endpoint, operator_daemon.gid
     with daemon.client(timeout_s=10.0) as viewer:
         assert viewer.status()["state"] == "RUNNING"
         subscriber = viewer.subscribe_telemetry()

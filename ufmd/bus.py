@@ -115,11 +115,13 @@ class Bus:
         predictions: PredictionWorker | None = None,
         configured: PidGains | None = None,
         gains_origin: str = "",
+        socket_users: Callable[[], list[str]] | None = None,
     ) -> None:
         """`status`: the control process's first snapshot (ufmd.daemon.status_snapshot);
         `predictions`: the worker that runs requested gains on the simulated twin; `configured`:
         the gains a reset returns to (default: the first active ones); `gains_origin`: where the
-        first active gains came from."""
+        first active gains came from; `socket_users`: who is connected to the operator socket
+        (ufmd.local_access), for the audit."""
         self.config = config
         self.keys = Keys(config.key_prefix)
         self.session = session
@@ -132,6 +134,7 @@ class Bus:
         self.status_snapshot = status
         self.configured = configured or PidGains(**status["gains"])
         self.gains_origin = gains_origin or "configured"
+        self.socket_users = socket_users
         self.gains_file = audit.store.gains_path if audit is not None else None
         self._fresh: dict[str, Any] = {}  # fields state changes and replies set since the last snapshot
         self._changes: int = status["changes"]  # the loop's count of changes they reflect
@@ -526,6 +529,8 @@ class Bus:
     def _audit_and_reply(self, record: dict[str, Any], query: zenoh.Query, key: str, body: dict[str, Any],
                          fmt: Format) -> None:
         """Log and audit a request, and reply once its record is on disk."""
+        if self.socket_users is not None:
+            record["operator_socket_users"] = self.socket_users()
         _log_request(record)
         if self.audit_io is None:
             self._reply(query, key, body, fmt)
@@ -548,6 +553,8 @@ def _log_request(record: dict[str, Any]) -> None:
     """The daemon's log line of an audited request: every refusal, and every change of the gains
     (accepted commands are logged by the control process, as the changes of state they make)."""
     asked = f"{record['key']} from {record.get('requester') or '?'}"
+    if "operator_socket_users" in record:
+        asked += f" (operator socket: {', '.join(record['operator_socket_users']) or 'nobody connected'})"
     if record["result"] != "accepted":
         log.warning("%s %s: %s", asked, record["result"], record["reason"])
     elif record.get("new"):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import functools
 import logging
 import signal
 import sys
@@ -20,10 +21,10 @@ from pathlib import Path
 import zenoh
 
 from ufmd import config as config_mod
+from ufmd import local_access
 from ufmd.bus import Bus
 from ufmd.bus_config import BusConfig
 from ufmd.link import Link, LinkClosed
-from ufmd.local_access import add_operator_socket, grant_socket
 from ufmd.pid import PidGains
 from ufmd.predict import PredictionWorker, TripPredictor
 from ufmd.store import IoWorker, StateStore, io_error_text
@@ -74,8 +75,10 @@ def serve(link: Link, setup: dict, ring) -> int:
     audit = _audit_writer(setup["state_dir"])
     predictions = PredictionWorker(TripPredictor(config)) if setup["predict"] else None
     configured = PidGains(**setup["configured_gains"]) if "configured_gains" in setup else None
+    socket_users = (functools.partial(local_access.socket_users, bus_config.operator_socket)
+                    if bus_config.operator_socket else None)
     bus = Bus(bus_config, session, link, ring, config.gain_bounds, setup["status"], audit, predictions,
-              configured, setup.get("gains_origin", ""))
+              configured, setup.get("gains_origin", ""), socket_users)
     if predictions is not None:
         predictions.on_done = bus.wake
     if audit is not None:
@@ -106,10 +109,10 @@ def open_session(bus_config: BusConfig) -> zenoh.Session:
     zenoh_config = session_config("peer", listen=bus_config.listen, config_file=bus_config.zenoh_config)
     if not bus_config.operator_socket:
         return zenoh.open(zenoh_config)
-    add_operator_socket(zenoh_config, bus_config)
+    local_access.add_operator_socket(zenoh_config, bus_config)
     session = zenoh.open(zenoh_config)
     try:
-        grant_socket(bus_config)
+        local_access.grant_socket(bus_config)
     except ValueError:
         close_session(session)
         raise

@@ -5,7 +5,9 @@ only read (status, gains, telemetry).
 
 The operating system decides who reaches the socket (the file's group and mode 0660), so the
 right cannot be claimed. Zenoh does not tell the daemon which session sent a query, so the
-`requester` in the audit log is still what the client says.
+`requester` in the audit log is still what the client says; next to it the audit names the
+users the kernel says are connected to the socket (`socket_users`): over the socket alone, the
+request came from one of them.
 """
 
 from __future__ import annotations
@@ -13,6 +15,9 @@ from __future__ import annotations
 import grp
 import json
 import os
+import pwd
+import socket
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +26,7 @@ import zenoh
 from ufmd.bus_config import OPERATOR_PROTOCOL, BusConfig, Keys
 
 SOCKET_MODE = 0o660
+_PEER_CREDENTIALS = struct.Struct("3i")  # struct ucred: pid, uid, gid
 
 
 def access_control(keys: Keys) -> dict[str, Any]:
@@ -83,3 +89,38 @@ def grant_socket(bus_config: BusConfig) -> None:
             f"[bus] operator_socket {path}: cannot give it to group {bus_config.operator_group!r} with mode "
             f"{SOCKET_MODE:o}: {exc.strerror} (the daemon's user must be a member of that group)"
         ) from None
+
+
+def socket_users(socket_path: str) -> list[str]:
+    """The users connected to the operator socket now, by the kernel's peer credentials
+    (SO_PEERCRED) of the connections this process (Zenoh) accepted on it."""
+    uids = set()
+    for fd in _socket_fds():
+        try:
+            with socket.socket(fileno=os.dup(fd)) as connection:
+                if (connection.family != socket.AF_UNIX or connection.getsockname() != socket_path
+                        or connection.getsockopt(socket.SOL_SOCKET, socket.SO_ACCEPTCONN)):
+                    continue
+                credentials = connection.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, _PEER_CREDENTIALS.size)
+        except OSError:  # closed meanwhile
+            continue
+        uids.add(_PEER_CREDENTIALS.unpack(credentials)[1])
+    return sorted(_user_name(uid) for uid in uids)
+
+
+def _socket_fds() -> list[int]:
+    fds = []
+    for name in os.listdir("/proc/self/fd"):
+        try:
+            if os.readlink(f"/proc/self/fd/{name}").startswith("socket:"):
+                fds.append(int(name))
+        except OSError:  # the listing's own descriptor, or one closed meanwhile
+            continue
+    return fds
+
+
+def _user_name(uid: int) -> str:
+    try:
+        return pwd.getpwuid(uid).pw_name
+    except KeyError:
+        return f"uid {uid}"
