@@ -44,7 +44,11 @@ def unused_gid() -> int:
 
 def as_nobody(groups: list[str], *args: str) -> subprocess.CompletedProcess:
     """`ufmd ARGS` as uid/gid 65534 with these supplementary groups (setpriv's options)."""
-    command = ["setpriv", f"--reuid={NOBODY}", f"--regid={NOBODY}", *groups, sys.executable, "-m", "ufmd", *args]
+    return python_as_nobody(groups, "-m", "ufmd", *args)
+
+
+def python_as_nobody(groups: list[str], *args: str) -> subprocess.CompletedProcess:
+    command = ["setpriv", f"--reuid={NOBODY}", f"--regid={NOBODY}", *groups, sys.executable, *args]
     env = {"PATH": os.environ["PATH"], "HOME": "/", "USER": CLAIMED_USER, "PYTHONDONTWRITEBYTECODE": "1"}
     return subprocess.run(command, capture_output=True, text=True, cwd=REPO, env=env, timeout=CLIENT_TIMEOUT_S)
 
@@ -57,10 +61,14 @@ class Rig:
     state_dir: Path
 
 
-@pytest.fixture
-def operator_daemon(tmp_path):
+def skip_unless_root() -> None:
     if os.geteuid() != 0 or shutil.which("setpriv") is None:
         pytest.skip("running clients as another user needs root and setpriv")
+
+
+@pytest.fixture
+def operator_daemon(tmp_path):
+    skip_unless_root()
     folder = tempfile.mkdtemp(prefix="ufmd-operator-")  # under /tmp: every user may reach it
     os.chmod(folder, 0o755)
     socket_path = f"{folder}/operator.sock"
@@ -160,3 +168,21 @@ def test_bad_operator_settings_are_refused_with_where():
     with pytest.raises(ValueError, match=r"\[bus\] operator_group = 'no-such-group-ufmd': no such group"):
         group_id("no-such-group-ufmd")
     assert group_id("4242") == 4242
+
+
+def test_a_group_the_daemon_is_not_in_is_refused_with_the_reason():
+    skip_unless_root()
+    folder = tempfile.mkdtemp(prefix="ufmd-operator-")
+    os.chmod(folder, 0o777)
+    grant = ("import socket, sys\n"
+             "from ufmd.bus_config import BusConfig\n"
+             "from ufmd.local_access import grant_socket\n"
+             "socket.socket(socket.AF_UNIX).bind(sys.argv[1])\n"
+             "grant_socket(BusConfig(operator_socket=sys.argv[1], operator_group=sys.argv[2]))\n")
+    try:
+        refused = python_as_nobody(["--clear-groups"], "-c", grant, f"{folder}/operator.sock", str(unused_gid()))
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    assert refused.returncode == 1
+    assert ("with mode 660: Operation not permitted (the daemon's user must be a member of that group)"
+            in refused.stderr), refused.stderr
