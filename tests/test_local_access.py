@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from daemon_process import REPO, DaemonProcess, running_daemon, wait_for
+from daemon_process import REPO, DaemonProcess, free_port, running_daemon, wait_for
 from ufmd.bus_config import BusConfig, Keys
 from ufmd.client import AccessDenied
 from ufmd.local_access import add_operator_socket, group_id
@@ -186,3 +186,13 @@ def test_a_group_the_daemon_is_not_in_is_refused_with_the_reason():
     assert refused.returncode == 1
     assert ("with mode 660: Operation not permitted (the daemon's user must be a member of that group)"
             in refused.stderr), refused.stderr
+
+
+def test_an_unknown_group_ends_the_start_with_the_reason(tmp_path):
+    toml = tmp_path / "ufmd.toml"
+    toml.write_text(f'[bus]\nlisten = ["tcp/127.0.0.1:{free_port()}"]\n'
+                    f'operator_socket = "{tmp_path}/operator.sock"\noperator_group = "no-such-group-ufmd"\n')
+    ended = subprocess.run([sys.executable, "-m", "ufmd", "run", "--sim", "--config", str(toml), "--state-dir", ""],
+                           capture_output=True, text=True, cwd=REPO, timeout=CLIENT_TIMEOUT_S)
+    assert ended.returncode != 0
+    assert f"{toml}: [bus] operator_group = 'no-such-group-ufmd': no such group" in ended.stderr, ended.stderr
