@@ -66,7 +66,7 @@ def serve(link: Link, setup: dict, ring) -> int:
         where += f"; operators: {bus_config.operator_endpoint}"
     try:
         session = open_session(bus_config)
-    except ValueError as exc:  # the operator socket's group
+    except ValueError as exc:  # an unreadable Zenoh file, or the operator socket's group
         link.send({"kind": "failed", "reason": f"{config.source}: {exc}"})
         return 1
     except Exception as exc:  # zenoh raises one exception type for every reason

@@ -77,8 +77,8 @@ def group_id(group: str) -> int:
 
 
 def grant_socket(bus_config: BusConfig) -> None:
-    """The socket file, made by Zenoh as the session opened (with the process's umask, which
-    keeps others out until now), given to the operator group with mode 0660."""
+    """The socket file, made by Zenoh as the session opened (with the process's umask: under
+    the unit's 0077 no one else could open it until now), given to the operator group, 0660."""
     path = Path(bus_config.operator_socket)
     try:
         if bus_config.operator_group:
