@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Install ufmd on the rig PC: the package in its own virtual environment (/opt/ufmd/venv), the
-# configuration in /etc/ufmd/ (kept if present), the service user, the udev rule and the unit,
-# enabled (not started). README.md, "Run it on the rig".
+# configuration in /etc/ufmd/ (kept if present), the service user and the operators' group, the
+# operator socket's directory, the udev rule and the unit, enabled (not started). README.md, "Run it on the rig".
 #
 #   sudo systemd/install.sh                install and enable
 #   systemd/install.sh --dry-run           print every step, change nothing
@@ -39,6 +39,7 @@ system_step "$venv/bin/python" -m pip install --quiet --upgrade pip
 system_step "$venv/bin/python" -m pip install --quiet --upgrade "$repo"
 
 step install -D -m 0644 "$repo/systemd/ufmd.sysusers" "$destdir/etc/sysusers.d/ufmd.conf"
+step install -D -m 0644 "$repo/systemd/ufmd.tmpfiles" "$destdir/etc/tmpfiles.d/ufmd.conf"
 step install -D -m 0644 "$repo/systemd/60-ufmd.rules" "$destdir/etc/udev/rules.d/60-ufmd.rules"
 step install -D -m 0644 "$repo/systemd/ufmd.service" "$destdir/etc/systemd/system/ufmd.service"
 if [ -e "$destdir/etc/ufmd/ufmd.toml" ]; then
@@ -48,6 +49,7 @@ else
 fi
 
 system_step systemd-sysusers /etc/sysusers.d/ufmd.conf
+system_step systemd-tmpfiles --create /etc/tmpfiles.d/ufmd.conf
 system_step udevadm control --reload
 system_step udevadm trigger --action=change --name-match=cpu_dma_latency
 system_step "$venv/bin/ufmd" check-config /etc/ufmd/ufmd.toml

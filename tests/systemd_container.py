@@ -17,6 +17,7 @@ What install.sh would have put in place is bound in, read-only, at the paths the
 | /opt/ufmd/site-packages | the running interpreter's site-packages (the dependencies; its .pth files are not run) |
 | /etc/ufmd/ (read-write) | the configurations given (ufmd.toml is the one the unit reads) and the Zenoh files below |
 | /etc/sysusers.d/ufmd.conf | systemd/ufmd.sysusers: systemd-sysusers.service makes the user at boot, before the unit |
+| /etc/tmpfiles.d/ufmd.conf | systemd/ufmd.tmpfiles: systemd-tmpfiles-setup.service makes /run/ufmd at boot |
 
 Two things differ from the rig, both in the container, not in the unit:
 - systemd-networkd-wait-online.service is masked (an empty unit file): with loopback only it
@@ -156,6 +157,7 @@ def run(check: str, config: str, after_s: float = 1.0, timeout_s: float = 90.0, 
             REPO: "/opt/ufmd/src",
             site_packages: "/opt/ufmd/site-packages",
             REPO / "systemd/ufmd.sysusers": "/etc/sysusers.d/ufmd.conf",
+            REPO / "systemd/ufmd.tmpfiles": "/etc/tmpfiles.d/ufmd.conf",
             root / "masked": "/etc/systemd/system/systemd-networkd-wait-online.service",
         }
         command = [str(tool()), "--unit", str(UNIT), "--after", f"{after_s:g}", "--timeout", f"{timeout_s:.0f}"]

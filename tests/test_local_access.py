@@ -12,6 +12,7 @@ import json
 import os
 import pwd
 import shutil
+import socket
 import subprocess
 import sys
 import tempfile
@@ -24,7 +25,7 @@ import zenoh
 from daemon_process import REPO, DaemonProcess, free_port, running_daemon, wait_for
 from ufmd.bus_config import BusConfig, Keys
 from ufmd.client import AccessDenied
-from ufmd.local_access import add_operator_socket, group_id
+from ufmd.local_access import add_operator_socket, grant_socket, group_id
 from ufmd.pid import PidGains
 
 NOBODY = 65534
@@ -69,10 +70,11 @@ def skip_unless_root() -> None:
 @pytest.fixture
 def operator_daemon(tmp_path):
     skip_unless_root()
-    folder = tempfile.mkdtemp(prefix="ufmd-operator-")  # under /tmp: every user may reach it
-    os.chmod(folder, 0o755)
-    socket_path = f"{folder}/operator.sock"
+    folder = tempfile.mkdtemp(prefix="ufmd-operator-")  # as systemd/ufmd.tmpfiles makes /run/ufmd
     gid = unused_gid()
+    os.chown(folder, -1, gid)
+    os.chmod(folder, 0o2750)
+    socket_path = f"{folder}/operator.sock"
     toml = tmp_path / "ufmd.toml"
     toml.write_text(f'[bus]\noperator_socket = "{socket_path}"\noperator_group = "{gid}"\n')
     try:
@@ -170,7 +172,17 @@ def test_bad_operator_settings_are_refused_with_where():
     assert group_id("4242") == 4242
 
 
-def test_a_group_the_daemon_is_not_in_is_refused_with_the_reason():
+def test_without_a_setgid_directory_the_socket_is_given_to_the_group(tmp_path):
+    skip_unless_root()
+    path = tmp_path / "operator.sock"
+    gid = unused_gid()
+    with socket.socket(socket.AF_UNIX) as listener:
+        listener.bind(str(path))
+        grant_socket(BusConfig(operator_socket=str(path), operator_group=str(gid)))
+    assert (path.stat().st_gid, path.stat().st_mode & 0o777) == (gid, 0o660)
+
+
+def test_a_socket_whose_group_the_daemon_cannot_set_is_refused_with_the_reason():
     skip_unless_root()
     folder = tempfile.mkdtemp(prefix="ufmd-operator-")
     os.chmod(folder, 0o777)
@@ -184,7 +196,7 @@ def test_a_group_the_daemon_is_not_in_is_refused_with_the_reason():
     finally:
         shutil.rmtree(folder, ignore_errors=True)
     assert refused.returncode == 1
-    assert ("with mode 660: Operation not permitted (the daemon's user must be a member of that group)"
+    assert ("with mode 660: Operation not permitted (give its directory to that group with the setgid bit"
             in refused.stderr), refused.stderr
 
 

@@ -64,8 +64,10 @@ def test_install_places_the_files_under_destdir_and_only_prints_the_system_steps
     assert (tmp_path / "etc/systemd/system/ufmd.service").read_text() == UNIT.read_text()
     assert (tmp_path / "etc/ufmd/ufmd.toml").read_text() == (REPO / "systemd/ufmd-sim.toml").read_text()
     assert (tmp_path / "etc/sysusers.d/ufmd.conf").exists()
+    assert (tmp_path / "etc/tmpfiles.d/ufmd.conf").read_text() == (REPO / "systemd/ufmd.tmpfiles").read_text()
     assert (tmp_path / "etc/udev/rules.d/60-ufmd.rules").exists()
-    for step in ("-m venv /opt/ufmd/venv", "pip install", "systemd-sysusers", "systemctl enable ufmd.service"):
+    for step in ("-m venv /opt/ufmd/venv", "pip install", "systemd-sysusers", "systemd-tmpfiles --create",
+                 "systemctl enable ufmd.service"):
         assert re.search(rf"^would run: .*{re.escape(step)}", result.stdout, re.M), result.stdout
     assert not (tmp_path / "opt").exists()
 

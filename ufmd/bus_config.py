@@ -26,7 +26,7 @@ class BusConfig:
     listen: tuple[str, ...] = (DEFAULT_ENDPOINT,)
     zenoh_config: str = ""  # a Zenoh JSON5 file (TLS, access control); its endpoints replace `listen`
     operator_socket: str = ""  # a unix socket for operators (ufmd.local_access); "" : loopback operates
-    operator_group: str = ""  # the group (name or number) that may open it; "": the daemon's group
+    operator_group: str = ""  # the group (name or number) that may open it; "": its directory's
     telemetry_batch: int = 10  # samples per telemetry message
     status_interval_s: float = 1.0
     max_payload_bytes: int = 4096

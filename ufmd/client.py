@@ -7,7 +7,6 @@ the daemon's msgpack replies.
 from __future__ import annotations
 
 import getpass
-import os
 import socket
 import threading
 import time
@@ -60,7 +59,7 @@ def interruptible(call: Callable[[], T]) -> T:
 
 def _connect_failure(connect: tuple[str, ...], reason: str) -> ClientError:
     where = ", ".join(connect)
-    closed = [path for path in _socket_paths(connect) if os.path.exists(path) and not os.access(path, os.W_OK)]
+    closed = [path for path in _socket_paths(connect) if _permission_denied(path)]
     if closed:
         return AccessDenied(f"cannot connect to {', '.join(closed)}: permission denied: only members of the "
                             "operator socket's group may open it (others may read over the daemon's loopback TCP endpoint)")
@@ -72,6 +71,18 @@ def _connect_failure(connect: tuple[str, ...], reason: str) -> ClientError:
 def _socket_paths(connect: tuple[str, ...]) -> list[str]:
     prefix = f"{OPERATOR_PROTOCOL}/"
     return [endpoint.removeprefix(prefix) for endpoint in connect if endpoint.startswith(prefix)]
+
+
+def _permission_denied(socket_path: str) -> bool:
+    """Whether the system refuses this user the unix socket (its file's or its directory's mode)."""
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as probe:
+        try:
+            probe.connect(socket_path)
+        except PermissionError:
+            return True
+        except OSError:
+            return False
+    return False
 
 
 class Client:

@@ -78,16 +78,21 @@ def group_id(group: str) -> int:
 
 def grant_socket(bus_config: BusConfig) -> None:
     """The socket file, made by Zenoh as the session opened (with the process's umask: under
-    the unit's 0077 no one else could open it until now), given to the operator group, 0660."""
+    the unit's 0077 no one else could open it until now), opened to its group with mode 0660.
+    Its group comes from its directory's (setgid, systemd/ufmd.tmpfiles): the unit's system-call
+    filter forbids chown, which only serves where that is not set up."""
     path = Path(bus_config.operator_socket)
     try:
         if bus_config.operator_group:
-            os.chown(path, -1, group_id(bus_config.operator_group))
+            gid = group_id(bus_config.operator_group)
+            if path.stat().st_gid != gid:
+                os.chown(path, -1, gid)
         os.chmod(path, SOCKET_MODE)
     except OSError as exc:
         raise ValueError(
             f"[bus] operator_socket {path}: cannot give it to group {bus_config.operator_group!r} with mode "
-            f"{SOCKET_MODE:o}: {exc.strerror} (the daemon's user must be a member of that group)"
+            f"{SOCKET_MODE:o}: {exc.strerror} (give its directory to that group with the setgid bit, as "
+            "systemd/ufmd.tmpfiles does for /run/ufmd)"
         ) from None
 
 
