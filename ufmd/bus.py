@@ -122,11 +122,13 @@ class Bus:
         predictions: PredictionWorker | None = None,
         configured: PidGains | None = None,
         gains_origin: str = "",
+        socket_users: Callable[[], list[str]] | None = None,
     ) -> None:
         """`status`: the control process's first snapshot (ufmd.daemon.status_snapshot);
         `predictions`: the worker that runs requested gains on the simulated twin; `configured`:
         the gains a reset returns to (default: the first active ones); `gains_origin`: where the
-        first active gains came from."""
+        first active gains came from; `socket_users`: who is connected to the operator socket
+        (ufmd.local_access), for the audit."""
         self.config = config
         self.keys = Keys(config.key_prefix)
         self.session = session
@@ -139,6 +141,7 @@ class Bus:
         self.status_snapshot = status
         self.configured = configured or PidGains(**status["gains"])
         self.gains_origin = gains_origin or "configured"
+        self.socket_users = socket_users
         self.gains_file = audit.store.gains_path if audit is not None else None
         self._fresh: dict[str, Any] = {}  # fields state changes and replies set since the last snapshot
         self._changes: int = status["changes"]  # the loop's count of changes they reflect
@@ -564,11 +567,14 @@ class Bus:
             "configured_gains": messages.gains_map(self.configured),
             "bus": self.counters.as_map(),
             "uptime_s": time.monotonic() - self._started_s,
+            **({"operator_endpoint": self.config.operator_endpoint} if self.config.operator_socket else {}),
         }
 
     def _audit_and_reply(self, record: dict[str, Any], query: zenoh.Query, key: str, body: dict[str, Any],
                          fmt: Format) -> None:
         """Log and audit a request, and reply once its record is on disk."""
+        if self.socket_users is not None:
+            record["operator_socket_users"] = self.socket_users()
         self._log_request(record)
         saving = self._keep(record)
         if saving is None:
@@ -599,6 +605,8 @@ class Bus:
         not repeated), and every change of the gains (accepted commands are logged by the
         control process, as the changes of state they make)."""
         asked = f"{record['key']} from {record.get('requester') or '?'}"
+        if "operator_socket_users" in record:
+            asked += f" (operator socket: {', '.join(record['operator_socket_users']) or 'nobody connected'})"
         if record["result"] != "accepted":
             self._log.log(f"{record['key']} {record['result']}", logging.WARNING, "%s %s: %s", asked,
                           record["result"], record["reason"])

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import functools
 import logging
 import signal
 import sys
@@ -20,7 +21,9 @@ from pathlib import Path
 import zenoh
 
 from ufmd import config as config_mod
+from ufmd import local_access
 from ufmd.bus import Bus
+from ufmd.bus_config import BusConfig
 from ufmd.link import Link, LinkClosed
 from ufmd.pid import PidGains
 from ufmd.predict import PredictionWorker, TripPredictor
@@ -59,16 +62,23 @@ def serve(link: Link, setup: dict, ring) -> int:
     config = config_mod.from_data(setup["config"], setup["source"])
     bus_config = config.bus
     where = bus_config.zenoh_config or ", ".join(bus_config.listen)
+    if bus_config.operator_socket:
+        where += f"; operators: {bus_config.operator_endpoint}"
     try:
-        session = zenoh.open(session_config("peer", listen=bus_config.listen, config_file=bus_config.zenoh_config))
+        session = open_session(bus_config)
+    except ValueError as exc:  # an unreadable Zenoh file, or the operator socket's group
+        link.send({"kind": "failed", "reason": f"{config.source}: {exc}"})
+        return 1
     except Exception as exc:  # zenoh raises one exception type for every reason
         link.send({"kind": "failed", "reason": _session_failure(config.source, where, zenoh_error_text(exc))})
         return 1
     audit = _audit_writer(setup["state_dir"])
     predictions = PredictionWorker(TripPredictor(config)) if setup["predict"] else None
     configured = PidGains(**setup["configured_gains"]) if "configured_gains" in setup else None
+    socket_users = (functools.partial(local_access.socket_users, bus_config.operator_socket)
+                    if bus_config.operator_socket else None)
     bus = Bus(bus_config, session, link, ring, config.gain_bounds, setup["status"], audit, predictions,
-              configured, setup.get("gains_origin", ""))
+              configured, setup.get("gains_origin", ""), socket_users)
     if predictions is not None:
         predictions.on_done = bus.wake
     if audit is not None:
@@ -92,6 +102,21 @@ def serve(link: Link, setup: dict, ring) -> int:
             if worker is not None:
                 worker.close()
     return 0
+
+
+def open_session(bus_config: BusConfig) -> zenoh.Session:
+    """The daemon's session, with the operator socket (ufmd.local_access) when one is configured."""
+    zenoh_config = session_config("peer", listen=bus_config.listen, config_file=bus_config.zenoh_config)
+    if not bus_config.operator_socket:
+        return zenoh.open(zenoh_config)
+    local_access.add_operator_socket(zenoh_config, bus_config)
+    session = zenoh.open(zenoh_config)
+    try:
+        local_access.grant_socket(bus_config)
+    except ValueError:
+        close_session(session)
+        raise
+    return session
 
 
 def _audit_writer(state_dir: str) -> IoWorker | None:

@@ -15,7 +15,7 @@ from typing import Any, Callable, TypeVar
 import zenoh
 
 from ufmd import messages
-from ufmd.bus_config import DEFAULT_ENDPOINT, Keys
+from ufmd.bus_config import DEFAULT_ENDPOINT, OPERATOR_PROTOCOL, Keys
 from ufmd.pid import PidGains
 from ufmd.zenoh_session import session_config, zenoh_error_text
 
@@ -25,6 +25,10 @@ T = TypeVar("T")
 
 class ClientError(RuntimeError):
     """No answer, or an answer that is not a message."""
+
+
+class AccessDenied(ClientError):
+    """The daemon answers this session, but its access control lets it only read."""
 
 
 def default_requester() -> str:
@@ -53,11 +57,32 @@ def interruptible(call: Callable[[], T]) -> T:
     return value
 
 
-def _connect_failure(connect: tuple[str, ...], reason: str) -> str:
+def _connect_failure(connect: tuple[str, ...], reason: str) -> ClientError:
     where = ", ".join(connect)
+    closed = [path for path in _socket_paths(connect) if _permission_denied(path)]
+    if closed:
+        return AccessDenied(f"cannot connect to {', '.join(closed)}: permission denied: only members of the "
+                            "operator socket's group may open it (others may read over the daemon's loopback TCP endpoint)")
     if reason.startswith("Unable to connect"):
-        return f"no daemon answers at {where}: start one (ufmd run), or name its endpoint with --connect"
-    return f"cannot connect to {where}: {reason}"
+        return ClientError(f"no daemon answers at {where}: start one (ufmd run), or name its endpoint with --connect")
+    return ClientError(f"cannot connect to {where}: {reason}")
+
+
+def _socket_paths(connect: tuple[str, ...]) -> list[str]:
+    prefix = f"{OPERATOR_PROTOCOL}/"
+    return [endpoint.removeprefix(prefix) for endpoint in connect if endpoint.startswith(prefix)]
+
+
+def _permission_denied(socket_path: str) -> bool:
+    """Whether the system refuses this user the unix socket (its file's or its directory's mode)."""
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as probe:
+        try:
+            probe.connect(socket_path)
+        except PermissionError:
+            return True
+        except OSError:
+            return False
+    return False
 
 
 class Client:
@@ -71,13 +96,14 @@ class Client:
         self.keys = Keys(prefix)
         self.timeout_s = timeout_s
         self.endpoints = connect
+        self.where = f"the endpoints of {zenoh_config}" if zenoh_config else ", ".join(connect)
         try:
             config = session_config("client", connect=connect, config_file=zenoh_config)
             self.session = interruptible(lambda: zenoh.open(config))
         except ValueError as exc:  # the configuration file
             raise ClientError(str(exc)) from None
         except Exception as exc:  # zenoh.ZError for every reason: refused, TLS, bad config
-            raise ClientError(_connect_failure(connect, zenoh_error_text(exc))) from None
+            raise _connect_failure(connect, zenoh_error_text(exc)) from None
 
     def __enter__(self) -> Client:
         return self
@@ -100,12 +126,27 @@ class Client:
                 raise ClientError(f"{key}: error reply: {reply.err.payload.to_bytes()!r}")
             message, _ = messages.decode(reply.ok.payload.to_bytes(), max_bytes=1 << 24)
             return message
-        where = ", ".join(self.endpoints)
+        where = self.where
         if time.monotonic() - asked_s < self.timeout_s / 2:  # Zenoh found nothing that serves the key
+            if key != self.keys.status:
+                self._raise_if_read_only(key)
             raise ClientError(f"{key}: no reply from {where}: nothing there serves it (another rig id? --rig names "
                               "it), or access control denies it to you")
         raise ClientError(f"{key}: no reply within {self.timeout_s:g} s from {where}: a busy daemon? "
                           "(--timeout waits longer)")
+
+    def _raise_if_read_only(self, key: str) -> None:
+        """AccessDenied when the daemon answers a status query on this session but not `key`:
+        its access control drops the query, without a reply (a Zenoh ACL answers nothing)."""
+        try:
+            status = self.ask(self.keys.status)
+        except ClientError:
+            return
+        operators = status.get("operator_endpoint")
+        how = (f"operators connect with --connect {operators} on the daemon's machine" if operators
+               else "operators need an operator's identity")
+        raise AccessDenied(f"{key}: refused: this connection ({self.where}) may only read (status, gains, "
+                           f"telemetry); {how}")
 
     def gains(self) -> dict[str, Any]:
         return self.ask(self.keys.gains)
