@@ -7,6 +7,7 @@ it they can; over TCP on loopback anyone may read and is refused a gains set wit
 
 from __future__ import annotations
 
+import functools
 import grp
 import json
 import os
@@ -65,6 +66,17 @@ class Rig:
 def skip_unless_root() -> None:
     if os.geteuid() != 0 or shutil.which("setpriv") is None:
         pytest.skip("running clients as another user needs root and setpriv")
+    problem = _nobody_cannot_import_ufmd()
+    if problem:
+        pytest.skip(f"uid {NOBODY} cannot run this checkout's python and ufmd (a checkout or venv not readable "
+                    f"by other users, e.g. under a 0700 folder): {problem}")
+
+
+@functools.cache
+def _nobody_cannot_import_ufmd() -> str:
+    """Why a client run as uid 65534 could not start here ("" if it can)."""
+    finished = python_as_nobody(["--clear-groups"], "-c", "import ufmd.client")
+    return "" if finished.returncode == 0 else (finished.stderr.strip().splitlines() or ["exit status"])[-1]
 
 
 @pytest.fixture
