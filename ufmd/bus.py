@@ -186,10 +186,8 @@ class Bus:
             if len(self._arrived) >= depth:
                 self.counters.refused_busy += 1
                 key = str(query.key_expr)
-                reason = f"the daemon's bus has {depth} requests waiting; try again"
-                if self._audited(key):
-                    self._keep({"key": key, "result": "rejected", "reason": reason, "requester": ""})
-                self._reply(query, key, messages.rejection(reason), _format_asked(query))
+                self._refuse_at_once(query, key, f"the daemon's bus has {depth} requests waiting; try again",
+                                     _format_asked(query))
                 return
             self._arrived.append((handle, query))
             self.wake()
@@ -268,9 +266,14 @@ class Bus:
                       exc_info=exc)
         self._pending = {i: p for i, p in self._pending.items() if p.query is not query}
         reason = f"internal error: {type(exc).__name__} (in the daemon's log); the request was not applied"
+        self._refuse_at_once(query, key, reason, _reply_format(self._payload(query), query))
+
+    def _refuse_at_once(self, query: zenoh.Query, key: str, reason: str, fmt: Format) -> None:
+        """A refusal that cannot wait for its audit record (in Zenoh's threads, or after a bug):
+        the record is queued, the answer goes now."""
         if self._audited(key):
             self._keep({"key": key, "result": "rejected", "reason": reason, "requester": ""})
-        self._reply(query, key, messages.rejection(reason), _reply_format(self._payload(query), query))
+        self._reply(query, key, messages.rejection(reason), fmt)
 
     def _audited(self, key: str) -> bool:
         """Requests that may change something are audited; reads (gains, status) are not."""
@@ -594,8 +597,7 @@ class Bus:
 
     def _keep(self, record: dict[str, Any]) -> Saving | None:
         """Queue the request's audit record (any thread may call it: the worker's queue is its
-        lock). A refusal that cannot wait for it (in Zenoh's threads, or after a bug) is answered
-        at once; `_audit_and_reply` waits for the record before it answers."""
+        lock); `_audit_and_reply` waits for it before it answers, `_refuse_at_once` does not."""
         if self.audit_io is None:
             return None
         return self.audit_io.audit({"unix_s": time.time(), "cycle": self.status_snapshot["cycle"], **record})
