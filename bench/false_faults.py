@@ -13,8 +13,9 @@ control thread (`--fifo-priority`, default 80), as a hardware board answers what
 runs (without it, the burners starve the board itself: 5 of its replies in a row came later than
 7.5 ms once in the first seconds of a run); `sim`: 1 kHz on the simulated rig.
 A row per run: faults (the target is none), what was counted instead (late wakes, missed
-periods, cycles without a sample, overruns), and each CPU's steal time over the run (the time the
-hypervisor did not run this virtual machine's CPU although it had work: a stalled virtual CPU
+periods, cycles without a sample and how many of those the board answered late, overruns), and
+each CPU's steal time over the run (the time the hypervisor did not run this virtual machine's
+CPU although it had work: a stalled virtual CPU
 stops whatever runs on it, the emulated board included, as no hardware board would be). A run
 that faults keeps its configuration and logs in a folder it names.
 
@@ -52,7 +53,7 @@ UFMD = [sys.executable, "-m", "ufmd"]
 SINE = '[reference]\nkind = "sine"\namplitude_rad = 0.3\nfrequency_hz = 0.2\n'
 SUMMARY = re.compile(
     r"loop: (?P<cycles>\d+) cycles, (?P<overruns>\d+) overruns, (?P<missed>\d+) missed periods, "
-    r"(?P<late>\d+) late wakes, (?P<misses>\d+) cycles without a sample, (?P<faults>\d+) faults; .*"
+    r"(?P<late>\d+) late wakes, (?P<misses>\d+) cycles without a sample \((?P<answered_late>\d+) answered late\), (?P<faults>\d+) faults; .*"
     r"wake p50 (?P<wake50>[\d.]+) us, p99 (?P<wake99>[\d.]+) us, max (?P<wakemax>[\d.]+) us"
 )
 FAULT_LINE = re.compile(r"cycle (\d+): fault: (.*)")
@@ -174,9 +175,9 @@ def campaign(name: str, runs: int, minutes: float, pauses: int, burner_count: in
           f"{pauses} pauses of 20-80 ms each; kernel {os.uname().release}, {os.cpu_count()} cpus"
           + (f"; {' '.join(rt_toml.split())}" if rt_toml else "")
           + (f"; the board on CPU {board_cpu} too" if board_cpu is not None else ""), flush=True)
-    print("run | faults | cycles | late wakes | missed periods | cycles without a sample | overruns | wake p99 / max (us) "
+    print("run | faults | cycles | late wakes | missed periods | cycles without a sample (answered late) | overruns | wake p99 / max (us) "
           "| steal per CPU (ms) | fault reasons")
-    totals = {"faults": 0, "late": 0, "missed": 0, "misses": 0, "overruns": 0}
+    totals = {"faults": 0, "late": 0, "missed": 0, "misses": 0, "answered_late": 0, "overruns": 0}
     for k in range(runs):
         with tempfile.TemporaryDirectory(prefix="ufmd-false-faults-") as t, burners(burner_count):
             tmp = Path(t)
@@ -197,10 +198,10 @@ def campaign(name: str, runs: int, minutes: float, pauses: int, burner_count: in
         for key in totals:
             totals[key] += int(s[key])
         print(f"{k + 1} | {int(s['faults'])} | {int(s['cycles'])} | {int(s['late'])} | {int(s['missed'])} | "
-              f"{int(s['misses'])} | {int(s['overruns'])} | {s['wake99']:.0f} / {s['wakemax']:.0f} | {steal} | {reasons}",
+              f"{int(s['misses'])} ({int(s['answered_late'])}) | {int(s['overruns'])} | {s['wake99']:.0f} / {s['wakemax']:.0f} | {steal} | {reasons}",
               flush=True)
     print(f"total | {totals['faults']} faults | late wakes {totals['late']}, missed periods {totals['missed']}, "
-          f"cycles without a sample {totals['misses']}, overruns {totals['overruns']}", flush=True)
+          f"cycles without a sample {totals['misses']} ({totals['answered_late']} answered late), overruns {totals['overruns']}", flush=True)
 
 
 def true_faults(burner_count: int) -> None:

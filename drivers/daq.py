@@ -157,6 +157,7 @@ class DaqHal(Hal):
         self._counts = Unwrapper(32)
         self._clock_us = Unwrapper(32)
         self._read_seq = 0
+        self.late_samples = 0
         self._output_seq = 0  # the last output frame (Command or Safe) sent
         self._driving = False  # the last output frame sent was a Command
         self.device_facts: DeviceFacts | None = None
@@ -295,7 +296,7 @@ class DaqHal(Hal):
                 return message
             if behind >= SEQ_MODULUS // 2:
                 raise SequenceGap(f"{self.label}: sample for read {message.seq} while waiting for read {seq}")
-            # else: the late answer to a read that already timed out; the fault was raised then
+            self.late_samples += 1  # the answer to a read that already timed out: the board is alive
 
     def _to_sample(self, reply: SampleReply) -> Sample:
         status = reply.status

@@ -120,7 +120,18 @@ def test_a_late_reply_times_out_and_is_not_taken_for_the_next_one(link):
             hal.read(CYCLE_T_S)
         device.faults.clear()
         wait_until(lambda: not device.delayed_replies, 2.0, "the late reply has left the device")
+        assert hal.late_samples == 0
         hal.read(CYCLE_T_S)  # the late reply to read 2 is skipped; read 3's answer is taken
+        assert hal.late_samples == 1  # and counted: the device was alive, the answer late
+
+
+def test_a_lost_reply_is_not_counted_as_a_late_one(link):
+    with opened(link, LOCKSTEP) as (device, hal):
+        device.faults.drop_replies(1)
+        with pytest.raises(HalTimeout):
+            hal.read(CYCLE_T_S)
+        hal.read(CYCLE_T_S)
+        assert hal.late_samples == 0
 
 
 def test_a_corrupt_reply_is_a_corrupt_frame(link):

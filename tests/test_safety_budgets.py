@@ -87,6 +87,50 @@ def test_too_large_a_share_of_lost_samples_in_a_window_is_a_fault():
     assert "11 of the last 33 cycles without a sample" in loop.supervisor.fault_reason
 
 
+def every_third_read_times_out(system, cycles: int, answered_late: bool) -> int | None:
+    """After a clean window, every third read times out (its sample then counted as answered
+    late, as a DAQ driver counts an answer that came after the deadline, or not): the cycle
+    (counted from 1) that faults."""
+    loop, hal = system.loop, system.hal
+    run_cycles(loop, 100)
+    for n in range(1, cycles + 1):
+        if n % 3 == 0:
+            hal.faults.read_timeout()
+        loop.cycle()
+        if n % 3 == 0:
+            hal.faults.clear()
+            if answered_late:
+                hal.late_samples += 1  # the late answer, which the next read skips
+        if loop.supervisor.state is State.FAULT:
+            return n
+    return None
+
+
+def test_misses_answered_late_are_counted_but_not_held_against_the_share_of_lost_samples():
+    budget = SafetyConfig(miss_window_s=1.0, max_miss_fraction=0.1)  # 10 of 100 cycles
+    assert every_third_read_times_out(sim_system(safety=budget), 600, answered_late=False) == 33
+    system = sim_system(safety=budget)
+    assert every_third_read_times_out(system, 600, answered_late=True) is None
+    system.loop.cycle()  # the read that takes the last late answer
+    supervisor = system.loop.supervisor
+    assert supervisor.state is State.RUNNING
+    assert supervisor.misses == 200 and supervisor.late_samples == 200
+
+
+def test_misses_answered_late_still_fault_past_the_gap_budget():
+    system = sim_system(safety=SafetyConfig(max_miss_gap_s=0.04))  # 4 cycles of 10 ms
+    loop, hal = system.loop, system.hal
+    run_cycles(loop, 150)
+    hal.faults.read_timeout()
+    for n in range(1, 11):
+        loop.cycle()
+        hal.late_samples += 1  # every one answered, too late
+        if loop.supervisor.state is State.FAULT:
+            break
+    assert n == 4 and "4 cycles in a row without a sample" in loop.supervisor.fault_reason
+    assert hal.output_is_safe
+
+
 def stall_at(system, clock: VirtualClock, cycle: int, seconds: float) -> None:
     """Make the read of `cycle` take `seconds`, so that the next wake comes that late."""
     read = system.hal.read

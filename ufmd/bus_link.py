@@ -270,7 +270,7 @@ def loop_status(loop: ControlLoop) -> dict[str, Any]:
         "changes": loop.changes,
         "loop": {
             "cycles": stats.cycles, "overruns": stats.overruns, "missed_periods": stats.missed_periods,
-            "late_wakes": sup.late_wakes, "misses": sup.misses, "hal_errors": loop.hal_errors, **percentiles,
+            "late_wakes": sup.late_wakes, "misses": sup.misses, "late_samples": sup.late_samples, "hal_errors": loop.hal_errors, **percentiles,
         },
     }
 

@@ -212,7 +212,7 @@ def _status(args: argparse.Namespace) -> int:
             print(f"    {answer['gains_origin']}")
         print(f"  reference {answer['reference']}, cycle {answer['cycle']} at {answer['period_s'] * 1e3:g} ms")
         print(f"  {loop['overruns']} overruns, {loop['missed_periods']} missed periods, {loop['misses']} cycles "
-              "without a sample")
+              f"without a sample ({loop['late_samples']} answered late)")
         print(f"  last second: wake p99 {_us(loop.get('wake_p99_us'))}, compute p99 {_us(loop.get('compute_p99_us'))}")
         print(f"  telemetry {bus['telemetry_batches']} batches, {bus['telemetry_lost']} samples lost")
         print(f"  requests: gains {bus['gains_accepted']} accepted, {bus['gains_rejected']} rejected; "

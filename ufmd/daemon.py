@@ -535,7 +535,7 @@ def _print_summary(system: System, out: TextIO) -> None:
     width = width_of(out)
     print(wrap(
         f"loop: {s.cycles} cycles, {s.overruns} overruns, {s.missed_periods} missed periods, "
-        f"{sup.late_wakes} late wakes, {sup.misses} cycles without a sample, {sup.fault_count} faults; "
+        f"{sup.late_wakes} late wakes, {sup.misses} cycles without a sample ({sup.late_samples} answered late), {sup.fault_count} faults; "
         f"compute p50 {p.get('compute_p50_us', math.nan):.1f} us, p99 {p.get('compute_p99_us', math.nan):.1f} us; "
         f"wake p50 {p.get('wake_p50_us', math.nan):.1f} us, p99 {p.get('wake_p99_us', math.nan):.1f} us, "
         f"max {p.get('wake_max_us', math.nan):.1f} us", width),

@@ -146,6 +146,9 @@ class Hal(abc.ABC):
     what failed and where. Its `transient` says what it costs: a transient error of `read` (a sample
     late or damaged: `HalTimeout`, `HalCorruptFrame`) is one missed sample, counted against the
     miss budget (ufmd.safety); any other HalError, and any HalError of `write`, latches a fault.
+    A backend that can tell a sample that came too late from one that never came counts the late
+    ones in `late_samples` (the device answered, the host or its link was slow): such misses are
+    not held against the budget for lost samples.
     `HalDisconnected` also tells the loop to leave the device alone for the rest of the run.
     Any other exception is a bug, which the loop faults on as well.
 
@@ -158,6 +161,8 @@ class Hal(abc.ABC):
     #: The frozen dataclass of this backend's configuration table.
     config_type: ClassVar[type]
     info: HalInfo
+    #: Answers that came after their read had timed out, over the backend's life (0 for one that cannot tell).
+    late_samples: int = 0
 
     @classmethod
     def from_config(cls, config: Any, *, period_s: float) -> Self:

@@ -207,6 +207,7 @@ class ControlLoop:
         self.gains_since_cycle = 0  # the cycle the active gains act from
         self.hal_lost = False  # the device is gone: the loop leaves it alone for the rest of the run
         self.hal_errors = 0  # HAL calls that raised, over the run
+        self._late_samples_seen = hal.late_samples  # the HAL's late_samples already told to the supervisor
         self.changes = 0  # faults and applied commands so far: which of two reports of the state is newer
         self.on_transition: TransitionHook | None = None
         self.slack: Callable[[], None] | None = None  # work for after the write (the bus link)
@@ -268,13 +269,22 @@ class ControlLoop:
         try:
             sample = self.hal.read(t_s)
         except HalError as exc:
+            self._count_late_samples()
             self._hal_failed(exc, "read")
             return None
+        self._count_late_samples()
         if self.supervisor.state is not State.FAULT:
             reason = self.supervisor.check(sample, self.last_u)
             if reason is not None:
                 self._fault(reason)
         return sample
+
+    def _count_late_samples(self) -> None:
+        """Tell the supervisor of samples the device sent after their read had timed out."""
+        late = self.hal.late_samples
+        if late != self._late_samples_seen:
+            self.supervisor.answered_late(late - self._late_samples_seen)
+            self._late_samples_seen = late
 
     def _act(self, sample: Sample | None) -> tuple[float, float, bool]:
         """The reference and the output of this cycle, written (the safe output unless running),

@@ -12,8 +12,11 @@ Time is the samples' own: a rate check (the jump limit) allows the motion of the
 really passed between two samples, so a late wake or a stalled host never reads as a jumping
 encoder. A cycle without a usable sample (a timeout, a damaged frame) is a miss: counted, handled
 by `miss_policy` for that cycle, and a fault only past its budget (so many in a row, or so large a
-share of a window), the way fieldbus watchdogs count lost frames. A device that is gone, an
-encoder that really jumps or sticks, a sample out of range, latch at once.
+share of a window), the way fieldbus watchdogs count lost frames. A miss whose sample came after
+all (the device answered, later than the read's deadline: a slow host or link, not a broken one)
+is counted as late and taken off the window's share, which judges the link; every miss, late or
+lost, counts in the row: the output is never held blind for longer than the gap. A device that
+is gone, an encoder that really jumps or sticks, a sample out of range, latch at once.
 """
 
 from __future__ import annotations
@@ -61,6 +64,7 @@ class Supervisor:
         self.fault_reason = ""
         self.fault_count = 0
         self.misses = 0  # cycles without a usable sample, over the whole run
+        self.late_samples = 0  # of those, the ones whose sample came after all, too late
         self.late_wakes = 0  # wakes a period or more late, over the whole run
         self._limits = sample_limits(config, info.encoder_resolution_rad, info.accel_range_mps2)
         self._gap_cycles = max(1, round(config.max_miss_gap_s / period_s))  # misses in a row that fault
@@ -111,6 +115,13 @@ class Supervisor:
                 f"{self.config.max_miss_fraction:.0%} of {self.config.miss_window_s:g} s); last: {why}"
             )
         return None
+
+    def answered_late(self, samples: int) -> None:
+        """Count `samples` misses of the last cycles whose samples came after all, too late (the
+        device is alive, the host or its link was slow): they no longer count against the window's
+        share of lost samples. Called before the cycle's own `check` or `missed`."""
+        self.late_samples += samples
+        self._window_misses = max(0, self._window_misses - samples)
 
     def _count_cycle(self, missed: bool) -> None:
         if self._window_seen >= self._window_cycles:
