@@ -25,7 +25,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 #: The wire keys each published telemetry version added. A published field never changes, so a
 #: new one takes a new `since` (and with it a new `telemetry_v`); add its version here then.
-PUBLISHED = {1: ["t", "r", "y", "u", "accel", "state", "missed"], 2: ["revision", "p", "i", "d", "saturated"]}
+PUBLISHED = {1: ["t", "r", "y", "u", "accel", "state", "missed"], 2: ["revision", "p", "i", "d", "saturated"],
+             3: ["excitation"]}
 #: The batch's own keys (ufmd.bus), which no field's key may shadow.
 BATCH_KEYS = {"v", "telemetry_v", "rig", "seq", "n", "period_s", "gains", "gains_revision", "fault"}
 

@@ -14,14 +14,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Mapping
 
+from ufmd.arx import ArxModel
 from ufmd.bus_config import BusConfig
 from ufmd.textfile import read_text, toml_tables
 from ufmd.typed import ConfigError, build
 
 from ufmd.pid import PAPER_FPA_GAINS, GainBounds, PidConfig, PidGains
-from ufmd.reference import ReferenceConfig
+from ufmd.reference import Disturbance, ExperimentConfig, ReferenceConfig
 from ufmd.rt import RtConfig
-from ufmd.safety import SafetyConfig, reference_violation
+from ufmd.safety import SafetyConfig, output_violation, reference_violation
 
 
 @dataclass(frozen=True)
@@ -68,12 +69,13 @@ class Config:
     pid: PidConfig = field(default_factory=PidConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
+    experiment: ExperimentConfig = field(default_factory=ExperimentConfig)
     bus: BusConfig = field(default_factory=BusConfig)
     rt: RtConfig = field(default_factory=RtConfig)
     backend_tables: Mapping[str, Any] = field(default_factory=dict, compare=False)
 
 
-_SECTIONS = ("daemon", "loop", "hal", "gains", "gain_bounds", "pid", "safety", "reference", "bus", "rt")
+_SECTIONS = ("daemon", "loop", "hal", "gains", "gain_bounds", "pid", "safety", "reference", "experiment", "bus", "rt")
 
 
 def parse(text: str, source: str) -> Config:
@@ -100,8 +102,39 @@ def from_data(data: Mapping[str, Any], source: str) -> Config:
     refused = reference_violation(reference.extent(), reference.name, config.safety)
     if refused:
         raise ConfigError(f"{source}: [reference] {refused} of [safety]")
+    refused = experiment_violation(config)
+    if refused:
+        raise ConfigError(f"{source}: [experiment] {refused}")
     backend_config(config)  # validate the chosen backend's table now, not at start-up
     return config
+
+
+def experiment_violation(config: Config) -> str | None:
+    """Why the configured experiment cannot be played at the loop's period within the output
+    limits (None if it can, or if there is none); what its model predicts is judged at start-up
+    (ufmd.excitation)."""
+    experiment = config.experiment
+    try:
+        experiment.volts(config.loop.period_s)
+    except ValueError as exc:
+        return str(exc)
+    return output_violation(experiment.extent(), experiment.kind, (config.pid.output_min_volts, config.pid.output_max_volts))
+
+
+def twin(config: Config) -> Config:
+    """The simulated twin of the rig, which predictions run on: the [sim] table (its model,
+    sensors, flexible mode and disturbance) without its scheduled faults, and no experiment."""
+    sim = {k: v for k, v in config.backend_tables.get("sim", {}).items() if k != "faults"}
+    return dataclasses.replace(config, hal=HalConfig(backend="sim"), backend_tables={"sim": sim},
+                               experiment=ExperimentConfig())
+
+
+def twin_plant(config: Config) -> tuple[ArxModel, Disturbance]:
+    """The twin's model at the loop's period and its disturbance."""
+    from ufmd.hal import backend_class
+
+    hal = backend_class("sim").from_config(backend_config(twin(config)), period_s=config.loop.period_s)
+    return hal.model, hal.config.disturbance  # type: ignore[attr-defined]
 
 
 def to_data(config: Config) -> dict[str, Any]:

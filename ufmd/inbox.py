@@ -1,8 +1,8 @@
 """Requests to the control loop from other threads, applied between cycles.
 
-Anything that changes the loop (gains, state, reference) is a frozen `Command` put on the
-`Inbox`; the loop drains it without blocking after each cycle's write, so every change lands at
-a cycle boundary, all at once (LinuxCNC's rule: parameters change only between cycles). The
+Anything that changes the loop (gains, state, reference, experiment) is a frozen `Command` put
+on the `Inbox`; the loop drains it without blocking after each cycle's write, so every change
+lands at a cycle boundary, all at once (LinuxCNC's rule: parameters change only between cycles). The
 sender may wait on the command's `Reply` for the outcome and the cycle that applied it.
 """
 
@@ -12,6 +12,7 @@ import queue
 import threading
 from dataclasses import dataclass, field
 
+from ufmd.excitation import Excitation
 from ufmd.pid import PidGains
 from ufmd.reference import Reference
 
@@ -50,6 +51,13 @@ class SetGains(Command):
 @dataclass(frozen=True)
 class SetReference(Command):
     reference: Reference
+
+
+@dataclass(frozen=True)
+class SetExperiment(Command):
+    """Play `excitation` (from now if running, else from the next start); None ends the one playing."""
+
+    excitation: Excitation | None
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,11 @@ deadlines either skips them (the default: the next cycle keeps the grid) or catc
 them back to back; either way the missed periods are counted, and the PID's derivative starts
 afresh after the gap instead of differencing across it.
 
+An identification experiment (ufmd.excitation) is a sequence computed before it plays, which
+the cycle indexes: open loop its value is the output, closed loop it is added to the PID's. It
+ends after its last value (open loop, the loop then disarms: the output safe, IDLE), on a fault,
+a disarm or a request.
+
 A fault latches and the loop goes on: every cycle in FAULT reads the device (so the operator sees
 the arm), keeps the output safe and records the cycle, until an explicit reset. A device that is
 gone (HalDisconnected) is not touched again (`hal_lost`), and a reset is refused: reopening it
@@ -34,10 +39,11 @@ from typing import Callable, Literal
 import numpy as np
 
 from ufmd.hal import Hal, HalDisconnected, HalError, Sample
-from ufmd.inbox import Arm, Command, Disarm, Inbox, Reset, SetGains, SetReference, Start, Stop
+from ufmd.excitation import Excitation
+from ufmd.inbox import Arm, Command, Disarm, Inbox, Reset, SetExperiment, SetGains, SetReference, Start, Stop
 from ufmd.pid import NonFiniteInput, Pid
 from ufmd.reference import Reference
-from ufmd.safety import State, Supervisor, TransitionError, reference_violation
+from ufmd.safety import State, Supervisor, TransitionError, output_violation, reference_violation
 from ufmd.telemetry import TelemetryRing
 
 OverrunPolicy = Literal["skip", "catch-up"]
@@ -211,6 +217,11 @@ class ControlLoop:
         self.on_transition: TransitionHook | None = None
         self.slack: Callable[[], None] | None = None  # work for after the write (the bus link)
         self.slack_errors = 0
+        self.excitation: Excitation | None = None  # the experiment playing, or to play from the next start
+        self.excitation_volts = math.nan  # this cycle's excitation; NaN when none plays
+        self._excitation_values: memoryview | None = None  # its volts, indexed by the cycle (Python floats)
+        self._excitation_open = False
+        self._excitation_start_cycle = 0
 
     # -- one cycle --------------------------------------------------------------------------
 
@@ -250,6 +261,7 @@ class ControlLoop:
         row.state = self.supervisor.state
         row.missed = missed
         row.gains_revision = self.gains_revision
+        row.excitation_volts = self.excitation_volts
         pid = self.pid
         if computed:
             row.p_volts = pid.p_volts
@@ -281,14 +293,21 @@ class ControlLoop:
         and whether the PID computed this cycle (its terms are then the cycle's)."""
         r = math.nan
         computed = False
+        self.excitation_volts = math.nan
         if self.hal_lost:
             return r, self._safe_volts, computed
+        if self._excitation_values is not None and self.supervisor.state is State.RUNNING:
+            self._excite()
         if self.supervisor.state is State.RUNNING:
+            excitation = self.excitation_volts
             if sample is None:
                 self.pid.resync()
                 # "hold": the last output again: the device keeps it, and its watchdog is fed
                 if self._hold_on_miss and self._write(self.last_u):
                     return r, self.last_u, computed
+            elif self._excitation_open and excitation == excitation:  # open loop: the excitation is the output
+                if self._write(excitation):
+                    return r, excitation, computed
             else:
                 r = self.reference.value((self.cycle_index - self._run_start_cycle) * self.period_s)
                 try:
@@ -297,10 +316,22 @@ class ControlLoop:
                     self._fault(str(exc))
                 else:
                     computed = True
+                    if excitation == excitation:  # closed loop: added to the PID's output, within its limits
+                        law = self.pid.law
+                        u = min(max(u + excitation, law.lo), law.hi)
                     if self._write(u):
                         return r, u, computed
         self.hal.safe()
         return r, self._safe_volts, computed
+
+    def _excite(self) -> None:
+        """This cycle's value of the experiment; after its last, the experiment ends."""
+        values = self._excitation_values
+        index = self.cycle_index - self._excitation_start_cycle
+        if index < len(values):  # type: ignore[arg-type]
+            self.excitation_volts = values[index]  # type: ignore[index]
+        else:
+            self._end_experiment("done")
 
     def _write(self, volts: float) -> bool:
         try:
@@ -337,6 +368,24 @@ class ControlLoop:
         self.hal.safe()  # never raises: for a device just lost, as far as it goes (its watchdog does the rest)
         if first:
             self.events.put(LoopEvent(self.cycle_index, "fault", reason))
+        if self.excitation is not None:
+            self._end_experiment("ended by the fault")
+
+    def _end_experiment(self, why: str, disarm: bool = True) -> str:
+        """Stop playing the experiment (open loop and running, the loop disarms unless `disarm` is
+        False: the output safe); what happened, for the log."""
+        excitation = self.excitation
+        assert excitation is not None
+        self.excitation = None
+        self._excitation_values = None
+        detail = f"experiment {excitation.name} {why}"
+        if self._excitation_open:
+            self.pid.reset()  # out of the loop while it played: no stale integral or derivative
+            if disarm and self.supervisor.state is State.RUNNING:
+                self.supervisor.disarm()
+                detail += ": disarmed, the output safe"
+        self.events.put(LoopEvent(self.cycle_index, "experiment", detail))
+        return detail
 
     def _transition(self) -> None:
         self.changes += 1
@@ -381,13 +430,17 @@ class ControlLoop:
                 sup.arm()
                 self.pid.reset()
                 detail = "armed"
+            elif isinstance(command, SetExperiment):
+                detail = self._set_experiment(command.excitation)
             elif isinstance(command, Start):
                 sup.start()
-                self._run_start_cycle = self.cycle_index
-                detail = "running"
+                self._run_start_cycle = self._excitation_start_cycle = self.cycle_index
+                detail = "running" + (f", experiment {self.excitation.describe()}" if self.excitation else "")
             elif isinstance(command, Disarm):
                 sup.disarm()
                 detail = "disarmed"
+                if self.excitation is not None:
+                    self._end_experiment("ended by the disarm")
             elif isinstance(command, Stop):
                 sup.stop()
                 detail = "stopped"
@@ -408,6 +461,25 @@ class ControlLoop:
         self.changes += 1
         self.events.put(LoopEvent(self.cycle_index, "command", detail))
         command.reply.complete(True, detail, self.cycle_index, self.gains_revision)
+
+    def _set_experiment(self, excitation: Excitation | None) -> str:
+        """Play `excitation` from now (running) or the next start; None ends the one playing."""
+        if excitation is None:
+            return self._end_experiment("ended on request") if self.excitation is not None else "no experiment playing"
+        refused = output_violation(excitation.config.extent(), excitation.describe(),
+                                   (self.pid.law.lo, self.pid.law.hi))
+        if refused is None and not math.isclose(excitation.period_s, self.period_s, rel_tol=1e-9):
+            refused = f"experiment {excitation.name}: made for a period of {excitation.period_s:g} s, not the loop's {self.period_s:g} s"
+        if refused is not None:
+            raise TransitionError(refused)
+        if self.excitation is not None:
+            self._end_experiment("replaced", disarm=False)
+        self.excitation = excitation
+        self._excitation_values = memoryview(excitation.volts)
+        self._excitation_open = excitation.open_loop
+        self._excitation_start_cycle = self.cycle_index
+        when = "from now" if self.supervisor.state is State.RUNNING else "from the next start"
+        return f"experiment {excitation.describe()}, {when}"
 
     # -- the fixed-period run ---------------------------------------------------------------
 

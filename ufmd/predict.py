@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from ufmd.arx import ModelWarning
-from ufmd.config import Config, HalConfig
+from ufmd.config import Config, twin
 from ufmd.loop import VirtualClock
 from ufmd.pid import PidGains
 from ufmd.safety import State
@@ -39,8 +39,7 @@ LATE = Prediction(note="no prediction yet: it takes longer than the reply may wa
 
 class TripPredictor:
     def __init__(self, config: Config) -> None:
-        sim = {k: v for k, v in config.backend_tables.get("sim", {}).items() if k != "faults"}  # the model, not a test's faults
-        self.twin = dataclasses.replace(config, hal=HalConfig(backend="sim"), backend_tables={"sim": sim})
+        self.twin = twin(config)
         reference = config.reference.build()
         self.horizon_s = reference.duration_s or DEFAULT_HORIZON_S
         self.cycles = math.ceil(self.horizon_s / config.loop.period_s)

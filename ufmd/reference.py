@@ -7,6 +7,10 @@ The study's bang-bang reference is given only as "±0.3 rad over 21 s". ufmd's d
 (`bang_bang`) is: 0 rad until 1 s, +0.3 rad until 8 s, -0.3 rad until 15 s, 0 rad until 21 s: a
 positive and a negative excursion of equal size and length, each followed by a return, with 6 s
 at the end for the disturbance (see hal_sim.plant) to be rejected.
+
+The inputs of identification experiments (`ExperimentConfig`: PRBS, multisine, chirp, voltage
+steps) are here too, in volts: what the loop plays instead of, or on top of, the PID's output
+(ufmd.excitation).
 """
 
 from __future__ import annotations
@@ -233,11 +237,135 @@ class ReferenceConfig:
 def prbs(samples: int, amplitude_volts: float = 1.0, hold_samples: int = 10, seed: int | None = 0) -> np.ndarray:
     """An identification input: a seeded random binary sequence of ±amplitude.
 
-    Each level is held for `hold_samples` samples, which puts the excitation's power below
-    about 1/(2 hold) of the sampling rate, where a slow plant (the hub) responds. Not an LFSR
-    maximum-length sequence: a seed makes any length reproducible.
+    Each level is held for `hold_samples` samples (its clock period), which puts the
+    excitation's power below about 1/(2 hold) of the sampling rate, where a slow plant (the hub)
+    responds. Not an LFSR maximum-length sequence: a seed makes any length reproducible.
     """
     if samples < 0 or hold_samples < 1:
         raise ValueError(f"prbs: samples = {samples}, hold_samples = {hold_samples}: expected >= 0 and >= 1")
     levels = np.random.default_rng(seed).choice((-amplitude_volts, amplitude_volts), size=-(-samples // hold_samples))
     return np.repeat(levels, hold_samples)[:samples]
+
+
+def steps(samples: int, amplitude_volts: float, hold_samples: int) -> np.ndarray:
+    """Bang-bang voltage steps: +amplitude for `hold_samples`, then -amplitude as long, and so on
+    (zero mean over each pair, so that a near-integrator comes back)."""
+    if samples < 0 or hold_samples < 1:
+        raise ValueError(f"steps: samples = {samples}, hold_samples = {hold_samples}: expected >= 0 and >= 1")
+    level = (np.arange(samples) // hold_samples) % 2
+    return np.where(level == 0, amplitude_volts, -amplitude_volts)
+
+
+def multisine(samples: int, amplitude_volts: float, period_s: float, low_hz: float, high_hz: float) -> np.ndarray:
+    """The harmonics of `low_hz` up to `high_hz`, of equal amplitude, with Schroeder's phases (a
+    low crest factor: much power for its peak), scaled to a peak of `amplitude_volts`. Periodic:
+    one period of 1/low_hz (in whole samples) is computed by an inverse FFT, then repeated."""
+    period_samples = round(1.0 / (low_hz * period_s))
+    harmonics = np.arange(1, math.floor(high_hz / low_hz + 1e-9) + 1)
+    if period_samples < 2 * harmonics[-1] + 1:
+        raise ValueError(f"multisine: high_hz = {high_hz:g} Hz is not below the Nyquist frequency "
+                         f"{0.5 / period_s:g} Hz of the period {period_s:g} s")
+    spectrum = np.zeros(period_samples // 2 + 1, dtype=complex)
+    spectrum[harmonics] = np.exp(-1j * np.pi * harmonics * (harmonics - 1) / len(harmonics))
+    one_period = np.fft.irfft(spectrum, period_samples)
+    one_period *= amplitude_volts / np.max(np.abs(one_period))
+    return np.resize(one_period, samples)
+
+
+def chirp(samples: int, amplitude_volts: float, period_s: float, low_hz: float, high_hz: float) -> np.ndarray:
+    """A sine of `amplitude_volts` whose frequency sweeps linearly from `low_hz` to `high_hz`
+    over the `samples`."""
+    if not high_hz < 0.5 / period_s:
+        raise ValueError(f"chirp: high_hz = {high_hz:g} Hz is not below the Nyquist frequency "
+                         f"{0.5 / period_s:g} Hz of the period {period_s:g} s")
+    t_s = np.arange(samples) * period_s
+    length_s = max(samples * period_s, period_s)
+    return amplitude_volts * np.sin(2.0 * np.pi * (low_hz * t_s + 0.5 * (high_hz - low_hz) * t_s**2 / length_s))
+
+
+#: The longest excitation an experiment may have, in samples (8 MiB of float64): 2.9 h at 100 Hz,
+#: 17 min at 1 kHz. The whole sequence is computed when it is asked for, so that the loop only
+#: indexes it.
+MAX_EXPERIMENT_SAMPLES = 1 << 20
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """The [experiment] table, and the fields of `ufmd cmd experiment`: an excitation for
+    identification, in volts, for `duration_s`.
+
+    `loop = "open"`: the motor voltage is the excitation, the PID out of the loop (the data an
+    ARX model should be identified from); `"closed"`: the excitation is added to the PID's
+    output while it tracks the reference. `clock_period_s` is the PRBS's clock (each level's
+    least length) and each level's length for `steps`; `low_hz` .. `high_hz` is the band of
+    `multisine` (harmonics of low_hz) and the sweep of `chirp`; `seed` draws the PRBS's levels.
+    """
+
+    KINDS = ("none", "prbs", "multisine", "chirp", "steps")
+    LOOPS = ("open", "closed")
+
+    kind: str = "none"
+    loop: str = "open"
+    amplitude_volts: float = 0.5
+    duration_s: float = 60.0
+    clock_period_s: float = 0.05
+    low_hz: float = 0.1
+    high_hz: float = 5.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.kind not in self.KINDS:
+            raise ValueError(f"kind = {self.kind!r}: expected one of {', '.join(self.KINDS)}")
+        if self.loop not in self.LOOPS:
+            raise ValueError(f"loop = {self.loop!r}: expected one of {', '.join(self.LOOPS)}")
+        if not 0.0 < self.amplitude_volts < math.inf:
+            raise ValueError(f"amplitude_volts = {self.amplitude_volts!r}: expected > 0")
+        for name in ("duration_s", "clock_period_s"):
+            if not 0.0 < getattr(self, name) <= MAX_TIME_S:
+                raise ValueError(f"{name} = {getattr(self, name)!r}: expected > 0 and <= {MAX_TIME_S:g} s")
+        if not 0.0 < self.low_hz < self.high_hz <= MAX_FREQUENCY_HZ:
+            raise ValueError(f"low_hz = {self.low_hz!r}, high_hz = {self.high_hz!r}: expected "
+                             f"0 < low_hz < high_hz <= {MAX_FREQUENCY_HZ:g} Hz")
+
+    def extent(self) -> tuple[float, float]:
+        """The lowest and highest volts the excitation takes: every kind stays within ±amplitude."""
+        return _around(0.0, self.amplitude_volts)
+
+    def describe(self) -> str:
+        shape = {
+            "prbs": f", clock {self.clock_period_s:g} s, seed {self.seed}",
+            "steps": f", each {self.clock_period_s:g} s",
+            "multisine": f", {self.low_hz:g}-{self.high_hz:g} Hz",
+            "chirp": f", {self.low_hz:g}-{self.high_hz:g} Hz",
+        }.get(self.kind, "")
+        return f"{self.kind} ±{self.amplitude_volts:g} V{shape}, {self.duration_s:g} s, {self.loop} loop"
+
+    def samples(self, period_s: float) -> int:
+        """The excitation's length in cycles of `period_s`."""
+        samples = round(self.duration_s / period_s)
+        if not 1 <= samples <= MAX_EXPERIMENT_SAMPLES:
+            raise ValueError(f"duration_s = {self.duration_s:g} s is {samples} cycles of {period_s:g} s: "
+                             f"expected 1 .. {MAX_EXPERIMENT_SAMPLES}")
+        return samples
+
+    def clock_samples(self, period_s: float) -> int:
+        """`clock_period_s` in cycles of `period_s`: a whole number of them, or ValueError."""
+        cycles = self.clock_period_s / period_s
+        if round(cycles) < 1 or not math.isclose(cycles, round(cycles), rel_tol=1e-9, abs_tol=1e-6):
+            raise ValueError(f"clock_period_s = {self.clock_period_s:g} s is not a whole number of loop "
+                             f"periods ({period_s:g} s)")
+        return round(cycles)
+
+    def volts(self, period_s: float) -> np.ndarray:
+        """The whole excitation, one value per cycle of `period_s` (ValueError if it cannot be
+        made at that period); empty for kind "none"."""
+        if self.kind == "none":
+            return np.zeros(0)
+        n, amplitude = self.samples(period_s), self.amplitude_volts
+        if self.kind == "prbs":
+            return prbs(n, amplitude, self.clock_samples(period_s), self.seed)
+        if self.kind == "steps":
+            return steps(n, amplitude, self.clock_samples(period_s))
+        if self.kind == "multisine":
+            return multisine(n, amplitude, period_s, self.low_hz, self.high_hz)
+        return chirp(n, amplitude, period_s, self.low_hz, self.high_hz)

@@ -54,6 +54,20 @@ def reference_violation(extent_rad: tuple[float, float], name: str, config: Safe
     return None
 
 
+def output_violation(extent_volts: tuple[float, float], name: str, limits_volts: tuple[float, float]) -> str | None:
+    """Why an excitation that spans `extent_volts` may not be played (None if it may): it must
+    stay inside the output limits ([pid] output_min_volts .. output_max_volts, which the daemon
+    keeps inside the DAC's range), the range every output of the loop is held to."""
+    lo, hi = limits_volts
+    low, high = extent_volts
+    if not (math.isfinite(low) and math.isfinite(high)):
+        return f"experiment {name} is not finite"
+    if low < lo or high > hi:
+        return (f"experiment {name} spans [{low:.4g}, {high:.4g}] V, outside the output limits [{lo:g}, {hi:g}] V "
+                "([pid] output_min_volts, output_max_volts, inside the DAC's range)")
+    return None
+
+
 class Supervisor:
     def __init__(self, config: SafetyConfig, info: HalInfo, period_s: float) -> None:
         self.config = config

@@ -57,6 +57,9 @@ FIELDS: tuple[Field, ...] = (
     Field("d_volts", "f8", "V", "d", "%.9g", "its derivative term Kd d (d filtered); nil likewise", since=2),
     Field("saturated", "i1", "", "saturated", "%d", "1 where the PID's output p + i + d was clipped to the `[pid]` "
           "output limits (then u is the limit)", since=2),
+    Field("excitation_volts", "f8", "V", "excitation", "%.9g", "the identification experiment's excitation in the "
+          "cycle (open loop it is u, and r is nil; closed loop it is added to the PID's output); nil when none plays",
+          since=3),
 )
 
 TELEMETRY_VERSION = max(f.since for f in FIELDS)
