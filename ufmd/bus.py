@@ -21,7 +21,7 @@ Keys, under the prefix (default `ufm/<rig_id>`):
     gains/set       queryable: a request to set them (a separate key, so that an access-control
                     list can let viewers read the gains and only operators set them)
     gains/reset     queryable: a request to go back to the configured gains (judged as a set)
-    cmd/<name>      queryable: arm, start, disarm, stop, reset, reference
+    cmd/<name>      queryable: arm, start, disarm, stop, reset, reference, experiment
     alive           liveliness token
 """
 
@@ -30,6 +30,7 @@ from __future__ import annotations
 import collections
 import itertools
 import logging
+import math
 import os
 import select
 import time
@@ -40,11 +41,13 @@ import zenoh
 
 from ufmd import messages
 from ufmd.bus_config import BusConfig, Keys
+from ufmd.excitation import ExperimentJudge
 from ufmd.link import Link
 from ufmd.log_budget import LogBudget
 from ufmd.messages import Format, MessageError
 from ufmd.pid import GainBounds, PidGains
 from ufmd.predict import LATE, SKIPPED, Prediction, PredictionWorker
+from ufmd.reference import ExperimentConfig
 from ufmd.safety import State
 from ufmd.store import IoWorker, Saving
 from ufmd.telemetry import TelemetryRing
@@ -123,12 +126,14 @@ class Bus:
         configured: PidGains | None = None,
         gains_origin: str = "",
         socket_users: Callable[[], list[str]] | None = None,
+        experiment_judge: ExperimentJudge | None = None,
     ) -> None:
         """`status`: the control process's first snapshot (ufmd.daemon.status_snapshot);
         `predictions`: the worker that runs requested gains on the simulated twin; `configured`:
         the gains a reset returns to (default: the first active ones); `gains_origin`: where the
         first active gains came from; `socket_users`: who is connected to the operator socket
-        (ufmd.local_access), for the audit."""
+        (ufmd.local_access), for the audit; `experiment_judge`: what refuses an experiment
+        before it reaches the loop (its model's prediction)."""
         self.config = config
         self.keys = Keys(config.key_prefix)
         self.session = session
@@ -142,6 +147,7 @@ class Bus:
         self.configured = configured or PidGains(**status["gains"])
         self.gains_origin = gains_origin or "configured"
         self.socket_users = socket_users
+        self.experiment_judge = experiment_judge
         self.gains_file = audit.store.gains_path if audit is not None else None
         self._fresh: dict[str, Any] = {}  # fields state changes and replies set since the last snapshot
         self._changes: int = status["changes"]  # the loop's count of changes they reflect
@@ -401,14 +407,34 @@ class Bus:
                 message, fmt = messages.decode(raw, self.config.max_payload_bytes)
             arguments, requester = messages.parse_command_request(name, message)
             request = messages.command_request(name, arguments)
+            if name == "experiment":
+                self._judge_experiment(ExperimentConfig(**request["experiment"]))
         except MessageError as exc:
             self.counters.commands_rejected += 1
             self._audit_and_reply({"key": key, "result": "rejected", "reason": str(exc), "requester": ""},
                                   query, key, messages.rejection(str(exc), state=self.status_snapshot["state"]), fmt)
             return
         pending = _Pending(query, key, fmt, time.monotonic(), audit={
-            "key": key, "arguments": request.get("reference", {}), "requester": requester})
+            "key": key, "arguments": request.get(name, {}), "requester": requester})
         self._forward(pending, request)
+
+    def _judge_experiment(self, experiment: ExperimentConfig) -> None:
+        """Refuse (MessageError) an experiment the output limits or the twin's model refuse, from
+        the hub angle the ring holds last, before it reaches the loop."""
+        if self.experiment_judge is None or experiment.kind == "none":
+            return
+        try:
+            _, refused = self.experiment_judge(experiment, self._hub_angle_rad())
+        except ValueError as exc:
+            raise MessageError(f"experiment {experiment.describe()}: {exc}") from None
+        if refused is not None:
+            raise MessageError(refused)
+
+    def _hub_angle_rad(self) -> float:
+        """The last measured hub angle in the ring; NaN when there is none."""
+        seq = self.ring.seq
+        angles = self.ring.since(seq - 1)["y_rad"] if seq else ()
+        return float(angles[-1]) if len(angles) else math.nan
 
     def _forward(self, pending: _Pending, request: dict[str, Any]) -> None:
         request_id = next(self._ids)

@@ -29,11 +29,12 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from ufmd.inbox import Arm, Command, Disarm, Reset, SetGains, SetReference, Start, Stop
+from ufmd.excitation import Excitation
+from ufmd.inbox import Arm, Command, Disarm, Reset, SetExperiment, SetGains, SetReference, Start, Stop
 from ufmd.link import Link, LinkClosed
 from ufmd.loop import ControlLoop
 from ufmd.pid import PidGains
-from ufmd.reference import ReferenceConfig
+from ufmd.reference import ExperimentConfig, ReferenceConfig
 from ufmd.safety import State
 from ufmd.store import Saving
 from ufmd.telemetry import SharedRing
@@ -180,13 +181,15 @@ class BusLink:
             outbox.popleft()
         return True
 
-    @staticmethod
-    def _command(message: dict[str, Any]) -> Command:
+    def _command(self, message: dict[str, Any]) -> Command:
         name = message["command"]
         if name == "gains":
             return SetGains(build(PidGains, message["gains"], "gains"))
         if name == "reference":
             return SetReference(build(ReferenceConfig, message["reference"], "reference").build())
+        if name == "experiment":  # computed whole here, between cycles, so that the cycle only indexes it
+            experiment = build(ExperimentConfig, message["experiment"], "experiment")
+            return SetExperiment(None if experiment.kind == "none" else Excitation.of(experiment, self.loop.period_s))
         return _COMMANDS[name]()
 
     def _reply(self, request_id: Any, ok: bool, detail: str, cycle: int, gains_revision: int = -1) -> dict[str, Any]:
@@ -262,6 +265,7 @@ def loop_status(loop: ControlLoop) -> dict[str, Any]:
         "t_s": loop.timebase.now_s,
         "period_s": loop.period_s,
         "reference": loop.reference.name,
+        "experiment": loop.excitation.describe() if loop.excitation is not None else "",
         "gains": dataclasses.asdict(loop.pid.gains),
         "gains_revision": loop.gains_revision,
         "gains_since_cycle": loop.gains_since_cycle,

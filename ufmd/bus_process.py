@@ -26,6 +26,7 @@ from ufmd.bus import Bus
 from ufmd.bus_config import BusConfig
 from ufmd.link import Link, LinkClosed
 from ufmd.pid import PidGains
+from ufmd.excitation import ExperimentJudge
 from ufmd.predict import PredictionWorker, TripPredictor
 from ufmd.store import IoWorker, StateStore, io_error_text
 from ufmd.telemetry import attach
@@ -78,7 +79,7 @@ def serve(link: Link, setup: dict, ring) -> int:
     socket_users = (functools.partial(local_access.socket_users, bus_config.operator_socket)
                     if bus_config.operator_socket else None)
     bus = Bus(bus_config, session, link, ring, config.gain_bounds, setup["status"], audit, predictions,
-              configured, setup.get("gains_origin", ""), socket_users)
+              configured, setup.get("gains_origin", ""), socket_users, ExperimentJudge(config))
     if predictions is not None:
         predictions.on_done = bus.wake
     if audit is not None:

@@ -13,9 +13,9 @@ from ufmd.bus_config import DEFAULT_ENDPOINT
 from ufmd.client import AccessDenied, Client, ClientError, TelemetryTally
 from ufmd.columns import fit, width_of
 from ufmd.messages import COMMANDS, REFERENCE_FIELDS
-from ufmd.options import endpoint, positive_number
+from ufmd.options import add_experiment_options, endpoint, experiment_fields, positive_number
 from ufmd.pid import PidGains
-from ufmd.reference import ReferenceConfig
+from ufmd.reference import ExperimentConfig, ReferenceConfig
 from ufmd.telemetry_schema import FIELDS, Field
 from ufmd.textfile import read_text, toml_tables
 from ufmd.typed import ConfigError
@@ -32,10 +32,16 @@ commands:
   stop       the output safe, then the daemon ends (exit 0, or 1 in FAULT)
   reset      FAULT -> IDLE, once the fault's cause is gone
   reference  a new reference (--kind and its parameters), from its time zero
+  experiment an identification experiment (--kind and its parameters), from
+             now if running, else from the next start; --kind none ends it
 
 reference kinds: bang-bang, step (--amplitude-rad, --start-s), square
 (--amplitude-rad, --start-s, --period-s, --offset-rad), sine (--amplitude-rad,
---frequency-hz, --offset-rad), hold (--offset-rad)."""
+--frequency-hz, --offset-rad), hold (--offset-rad).
+experiment kinds: prbs (--clock-period-s, --seed, --inverse-repeat-clocks),
+steps (--clock-period-s), multisine and chirp (--low-hz, --high-hz); all take
+--amplitude-volts, --experiment-duration and --closed-loop. Open loop, the
+daemon refuses one whose predicted hub angle leaves the limits."""
 
 #: The unit and the kinds of each reference parameter, for `cmd --help`.
 REFERENCE_HELP = {
@@ -83,10 +89,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                          formatter_class=argparse.RawDescriptionHelpFormatter,
                          description="Send a command to the daemon; it answers with what it did.")
     cmd.add_argument("name", choices=COMMANDS, metavar="COMMAND", help=", ".join(COMMANDS))
-    cmd.add_argument("--kind", choices=ReferenceConfig.KINDS, help="for reference: the waveform")
+    kinds = tuple(dict.fromkeys(ReferenceConfig.KINDS + ExperimentConfig.KINDS))
+    cmd.add_argument("--kind", choices=kinds, metavar="KIND",
+                     help="for reference: the waveform; for experiment: the excitation (see below)")
     for name in sorted(REFERENCE_FIELDS - {"kind"}):
         cmd.add_argument(f"--{name.replace('_', '-')}", dest=name, type=float, metavar="X",
                          help=f"for reference ({REFERENCE_HELP[name]})")
+    add_experiment_options(cmd)
     cmd.set_defaults(handler=_cmd)
 
     watch = sub.add_parser("watch", parents=[common])
@@ -225,7 +234,8 @@ def _us(value: float | None) -> str:
 
 
 def _cmd(args: argparse.Namespace) -> int:
-    arguments = {k: getattr(args, k) for k in REFERENCE_FIELDS if getattr(args, k) is not None}
+    given = {k: getattr(args, k) for k in REFERENCE_FIELDS if getattr(args, k) is not None}
+    arguments = {**given, **experiment_fields(args)}  # the daemon names any that the command does not take
     code, answer = _answer(args, lambda c: c.command(args.name, arguments))
     if answer and not args.json:
         text = answer.get("detail") or answer.get("reason", "")

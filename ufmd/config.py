@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import typing
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Mapping
@@ -118,7 +119,8 @@ def experiment_violation(config: Config) -> str | None:
         experiment.volts(config.loop.period_s)
     except ValueError as exc:
         return str(exc)
-    return output_violation(experiment.extent(), experiment.kind, (config.pid.output_min_volts, config.pid.output_max_volts))
+    limits = (config.pid.output_min_volts, config.pid.output_max_volts)
+    return output_violation(experiment.extent(), experiment.describe(), limits)
 
 
 def twin(config: Config) -> Config:
@@ -131,9 +133,12 @@ def twin(config: Config) -> Config:
 
 def twin_plant(config: Config) -> tuple[ArxModel, Disturbance]:
     """The twin's model at the loop's period and its disturbance."""
+    from ufmd.arx import ModelWarning
     from ufmd.hal import backend_class
 
-    hal = backend_class("sim").from_config(backend_config(twin(config)), period_s=config.loop.period_s)
+    with warnings.catch_warnings():  # the daemon has said what it had to say of the model
+        warnings.simplefilter("ignore", ModelWarning)
+        hal = backend_class("sim").from_config(backend_config(twin(config)), period_s=config.loop.period_s)
     return hal.model, hal.config.disturbance  # type: ignore[attr-defined]
 
 

@@ -30,8 +30,9 @@ from ufmd import metrics
 from ufmd.bus_link import BusLink, BusProcess, loop_status
 from ufmd.columns import fit, signed, width_of, wrap
 from ufmd.config import Config, ConfigError, backend_config
+from ufmd.excitation import ExperimentJudge
 from ufmd.hal import STATUS_DEVICE_SAFE, Hal, HalError, backend_class
-from ufmd.inbox import Inbox
+from ufmd.inbox import Inbox, SetExperiment
 from ufmd.loop import ControlLoop, LoopStats, RealClock, Timebase, VirtualClock
 from ufmd.notify import Heartbeat, Notifier, watchdog_interval_s
 from ufmd.pid import Pid, PidGains
@@ -92,7 +93,25 @@ def build_system(config: Config, virtual_time: bool, shared_ring: bool = False) 
         inbox=Inbox(),
         overrun_policy=config.loop.overrun_policy,
     )
+    if config.experiment.kind != "none":
+        _install_experiment(config, loop)
     return System(config, hal, loop, VirtualClock() if virtual_time else RealClock(), shared)
+
+
+def _install_experiment(config: Config, loop: ControlLoop) -> None:
+    """The configured experiment ([experiment], `ufmd run --experiment`), judged as a request is,
+    from rest at 0 rad (the encoder's zero is where the arm stands at start-up): refused with the
+    reason, it ends the start-up."""
+    try:
+        excitation, refused = ExperimentJudge(config)(config.experiment, 0.0)
+    except ValueError as exc:
+        raise ConfigError(f"experiment {config.experiment.describe()}: {exc}") from None
+    if refused is None:
+        reply = loop.inbox.put(SetExperiment(excitation))
+        loop.apply_inbox()
+        refused = None if reply.ok else reply.detail
+    if refused is not None:
+        raise ConfigError(f"refused at start-up: {refused}")
 
 
 class StopRequest:
@@ -477,6 +496,8 @@ def _print_header(
     g = cfg.gains
     lines = [f"{hal.info.name} rig, period {cfg.loop.period_s * 1e3:g} ms ({mode}), "
              f"reference {system.loop.reference.name}"]
+    if system.loop.excitation is not None:
+        lines.append(f"experiment {system.loop.excitation.describe()}")
     if model is not None:
         lines.append(f"model {model.name} ({model.stability_text()})")
     lines.append(f"gains Kp={g.kp:g} Ki={g.ki:g} Kd={g.kd:g}, {gains.origin}")
@@ -498,7 +519,9 @@ def _print_header(
 
 def _record(system: System, recorder: Recorder, out: TextIO) -> None:
     g = system.loop.pid.gains
-    rows, lost = recorder.finish(f"gains Kp={g.kp:g} Ki={g.ki:g} Kd={g.kd:g}")
+    experiment = system.config.experiment
+    played = f", experiment {experiment.describe()}" if experiment.kind != "none" else ""
+    rows, lost = recorder.finish(f"gains Kp={g.kp:g} Ki={g.ki:g} Kd={g.kd:g}{played}")
     note = f" ({lost} lost: the ring filled between two drains; raise [loop] telemetry_capacity)" if lost else ""
     print(f"ufmd: {rows} samples recorded to {recorder.path}{note}", file=out)
 

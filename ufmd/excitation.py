@@ -104,8 +104,8 @@ def angle_violation(
         f"experiment {excitation.describe()}: the {model.name or 'configured'} model predicts the hub angle at "
         f"{angle[k]:+.3f} rad {k * excitation.period_s:.2f} s in (from rest at {start_rad:+.3f} rad), outside "
         f"[{lo:.4g}, {hi:.4g}] rad (the hub angle limits [{safety.hub_angle_min_rad:g}, {safety.hub_angle_max_rad:g}] "
-        f"rad less a margin of {safety.reference_margin_rad:g} rad); lower the amplitude or the clock period, or "
-        "run it closed loop"
+        f"rad less a margin of {safety.reference_margin_rad:g} rad); lower the amplitude or the clock period, repeat "
+        "a PRBS inverted (inverse_repeat_clocks), or run it closed loop"
     )
 
 

@@ -11,6 +11,7 @@ back: a request from the network is data to judge, not code to trust.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from typing import Any, Literal, Mapping
@@ -18,7 +19,7 @@ from typing import Any, Literal, Mapping
 import msgpack
 
 from ufmd.pid import GainBounds, PidGains
-from ufmd.reference import ReferenceConfig
+from ufmd.reference import ExperimentConfig, ReferenceConfig
 from ufmd.typed import ConfigError, build, number, shown
 
 SCHEMA_VERSION = 1
@@ -149,39 +150,45 @@ def rejection(reason: str, **extra: Any) -> dict[str, Any]:
 
 # -- commands -----------------------------------------------------------------------------------
 
-COMMANDS = ("arm", "start", "disarm", "stop", "reset", "reference")
+COMMANDS = ("arm", "start", "disarm", "stop", "reset", "reference", "experiment")
 REFERENCE_FIELDS = {"kind", "amplitude_rad", "start_s", "period_s", "frequency_hz", "offset_rad"}
+EXPERIMENT_FIELDS = {f.name for f in dataclasses.fields(ExperimentConfig)}
+#: The commands that take arguments: the fields they may have (`kind` they must) and what they make.
+ARGUMENTS: dict[str, tuple[set[str], type]] = {
+    "reference": (REFERENCE_FIELDS, ReferenceConfig), "experiment": (EXPERIMENT_FIELDS, ExperimentConfig),
+}
 
 
 def parse_command_request(name: str, message: Mapping[str, Any] | None) -> tuple[dict[str, Any], str]:
-    """The command's arguments (reference fields for `reference`) and the requester."""
+    """The command's arguments (the fields of `reference` and `experiment`) and the requester."""
     if name not in COMMANDS:
         raise MessageError(f"unknown command {shown(name)}; known: {', '.join(COMMANDS)}")
+    fields = ARGUMENTS[name][0] if name in ARGUMENTS else set()
     if message is None:
-        if name == "reference":
-            raise MessageError("reference: expected a payload with at least 'kind'")
+        if fields:
+            raise MessageError(f"{name}: expected a payload with at least 'kind'")
         return {}, ""
     _check_version(message)
-    allowed = {"v", "requester"} | (REFERENCE_FIELDS if name == "reference" else set())
-    _check_fields(message, allowed)
-    arguments = {k: v for k, v in message.items() if k in REFERENCE_FIELDS}
-    if name == "reference" and "kind" not in arguments:
-        raise MessageError("reference: missing field kind")
+    _check_fields(message, {"v", "requester"} | fields)
+    arguments = {k: v for k, v in message.items() if k in fields}
+    if fields and "kind" not in arguments:
+        raise MessageError(f"{name}: missing field kind")
     return arguments, _text(message, "requester")
 
 
 def command_request(name: str, arguments: Mapping[str, Any]) -> dict[str, Any]:
-    """What the bus passes to the control loop for a command: its name and, for `reference`,
-    the arguments as the ReferenceConfig they make holds them (floats: an integer of JSON may be
-    too large for msgpack); whether the reference fits the rig's limits is the loop's to judge,
-    the one place that knows the active limits."""
-    if name != "reference":
+    """What the bus passes to the control loop for a command: its name and, for `reference` and
+    `experiment`, the arguments as the ReferenceConfig or ExperimentConfig they make holds them
+    (floats: an integer of JSON may be too large for msgpack); whether the reference or the
+    excitation fits the rig's output and angle limits is judged after (the bus predicts an
+    experiment on the twin; the loop, the one place that knows the active limits, judges both)."""
+    if name not in ARGUMENTS:
         return {"command": name}
     try:
-        config = build(ReferenceConfig, arguments, "reference")
+        config = build(ARGUMENTS[name][1], arguments, name)
     except ConfigError as exc:
         raise MessageError(str(exc)) from None
-    return {"command": name, "reference": {k: getattr(config, k) for k in arguments}}
+    return {"command": name, name: {k: getattr(config, k) for k in arguments}}
 
 
 def command_reply(ok: bool, detail: str, cycle: int, state: str) -> dict[str, Any]:

@@ -19,9 +19,13 @@ import sys
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ufmd import __version__
-from ufmd.options import endpoint, positive_number
+from ufmd.options import add_experiment_options, endpoint, experiment_fields, positive_number
+
+if TYPE_CHECKING:
+    from ufmd.config import Config
 
 EXIT_OK = 0
 EXIT_USAGE = 2  # a bad option, file or value
@@ -147,7 +151,14 @@ def _parser(chosen: str | None = None) -> argparse.ArgumentParser:
     run.add_argument("--kp", type=float, help="override the configured proportional gain")
     run.add_argument("--ki", type=float, help="override the configured integral gain")
     run.add_argument("--kd", type=float, help="override the configured derivative gain")
-    run.set_defaults(handler=_cmd_run)
+    if chosen == "run":  # the experiment's options need numpy: only for the command that has them
+        from ufmd.reference import ExperimentConfig
+
+        run.add_argument("--experiment", choices=ExperimentConfig.KINDS, metavar="KIND",
+                         help=f"play an identification experiment from the start ({', '.join(ExperimentConfig.KINDS)}; "
+                              "as [experiment] kind), for --duration unless --experiment-duration")
+        add_experiment_options(run)
+    run.set_defaults(handler=_cmd_run, experiment=None)
 
     check = sub.add_parser("check-config", help="validate a configuration file")
     check.add_argument("file", type=Path)
@@ -189,6 +200,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         config = dataclasses.replace(config, bus=bus)
     if args.state_dir is not None:
         config = dataclasses.replace(config, daemon=dataclasses.replace(config.daemon, state_dir=args.state_dir))
+    config = _with_experiment(config, args)
     overrides = dataclasses.asdict(config_mod.load_gains_file(args.gains)) if args.gains else {}
     given = [f"--{k}" for k in ("kp", "ki", "kd") if getattr(args, k) is not None]
     overrides.update({k[2:]: getattr(args, k[2:]) for k in given})
@@ -206,6 +218,33 @@ def _cmd_run(args: argparse.Namespace) -> int:
     options = RunOptions(duration_s=args.duration, virtual_time=args.virtual_time, gains_from=gains_from,
                          record_path=args.record, autostart=args.autostart)
     return run(config, options)
+
+
+def _with_experiment(config: Config, args: argparse.Namespace) -> Config:
+    """[experiment] with what the command line changes: --experiment KIND and its parameters,
+    lasting --duration unless --experiment-duration says otherwise."""
+    import dataclasses
+
+    from ufmd.config import ConfigError, experiment_violation
+    from ufmd.reference import ExperimentConfig
+    from ufmd.typed import build
+
+    fields = experiment_fields(args)
+    if args.experiment is not None:
+        fields["kind"] = args.experiment
+        if "duration_s" not in fields and args.duration is not None:
+            fields["duration_s"] = args.duration
+    if not fields:
+        return config
+    table = {**dataclasses.asdict(config.experiment), **fields}
+    if table["kind"] == "none" and set(fields) - {"kind"}:
+        raise ConfigError("experiment options without an experiment: choose one with --experiment KIND "
+                          f"({', '.join(ExperimentConfig.KINDS[1:])})")
+    config = dataclasses.replace(config, experiment=build(ExperimentConfig, table, "--experiment"))
+    refused = experiment_violation(config)
+    if refused:
+        raise ConfigError(f"--experiment: {refused}")
+    return config
 
 
 def _cmd_check_config(args: argparse.Namespace) -> int:

@@ -234,16 +234,31 @@ class ReferenceConfig:
         return hold(self.offset_rad)
 
 
-def prbs(samples: int, amplitude_volts: float = 1.0, hold_samples: int = 10, seed: int | None = 0) -> np.ndarray:
+def prbs(
+    samples: int, amplitude_volts: float = 1.0, hold_samples: int = 10, seed: int | None = 0, inverse_repeat: int = 0,
+) -> np.ndarray:
     """An identification input: a seeded random binary sequence of ±amplitude.
 
     Each level is held for `hold_samples` samples (its clock period), which puts the
     excitation's power below about 1/(2 hold) of the sampling rate, where a slow plant (the hub)
     responds. Not an LFSR maximum-length sequence: a seed makes any length reproducible.
+
+    `inverse_repeat` > 0 makes it an inverse-repeat sequence: that many random levels, then the
+    same with the sign reversed, over and over. Its running sum comes back to zero every
+    2 x inverse_repeat levels, so that an open-loop plant close to an integrator (the hub) comes
+    back too instead of drifting away as it would on a random walk; the price is no power below
+    the repeat's frequency (its spectrum holds the odd harmonics of 1/(2 inverse_repeat) clocks).
     """
-    if samples < 0 or hold_samples < 1:
-        raise ValueError(f"prbs: samples = {samples}, hold_samples = {hold_samples}: expected >= 0 and >= 1")
-    levels = np.random.default_rng(seed).choice((-amplitude_volts, amplitude_volts), size=-(-samples // hold_samples))
+    if samples < 0 or hold_samples < 1 or inverse_repeat < 0:
+        raise ValueError(f"prbs: samples = {samples}, hold_samples = {hold_samples}, inverse_repeat = {inverse_repeat}: "
+                         "expected >= 0, >= 1 and >= 0")
+    count = -(-samples // hold_samples)
+    rng = np.random.default_rng(seed)
+    if inverse_repeat:
+        drawn = rng.choice((-amplitude_volts, amplitude_volts), size=inverse_repeat)
+        levels = np.resize(np.concatenate((drawn, -drawn)), count)
+    else:
+        levels = rng.choice((-amplitude_volts, amplitude_volts), size=count)
     return np.repeat(levels, hold_samples)[:samples]
 
 
@@ -297,8 +312,10 @@ class ExperimentConfig:
     `loop = "open"`: the motor voltage is the excitation, the PID out of the loop (the data an
     ARX model should be identified from); `"closed"`: the excitation is added to the PID's
     output while it tracks the reference. `clock_period_s` is the PRBS's clock (each level's
-    least length) and each level's length for `steps`; `low_hz` .. `high_hz` is the band of
-    `multisine` (harmonics of low_hz) and the sweep of `chirp`; `seed` draws the PRBS's levels.
+    least length) and each level's length for `steps`; `seed` draws the PRBS's levels, and
+    `inverse_repeat_clocks` > 0 repeats them with the sign reversed after that many clocks (see
+    `prbs`: an open-loop near-integrator then comes back); `low_hz` .. `high_hz` is the band of
+    `multisine` (harmonics of low_hz) and the sweep of `chirp`.
     """
 
     KINDS = ("none", "prbs", "multisine", "chirp", "steps")
@@ -312,6 +329,7 @@ class ExperimentConfig:
     low_hz: float = 0.1
     high_hz: float = 5.0
     seed: int = 0
+    inverse_repeat_clocks: int = 0
 
     def __post_init__(self) -> None:
         if self.kind not in self.KINDS:
@@ -323,6 +341,8 @@ class ExperimentConfig:
         for name in ("duration_s", "clock_period_s"):
             if not 0.0 < getattr(self, name) <= MAX_TIME_S:
                 raise ValueError(f"{name} = {getattr(self, name)!r}: expected > 0 and <= {MAX_TIME_S:g} s")
+        if not 0 <= self.inverse_repeat_clocks <= MAX_EXPERIMENT_SAMPLES:
+            raise ValueError(f"inverse_repeat_clocks = {self.inverse_repeat_clocks!r}: expected 0 .. {MAX_EXPERIMENT_SAMPLES}")
         if not 0.0 < self.low_hz < self.high_hz <= MAX_FREQUENCY_HZ:
             raise ValueError(f"low_hz = {self.low_hz!r}, high_hz = {self.high_hz!r}: expected "
                              f"0 < low_hz < high_hz <= {MAX_FREQUENCY_HZ:g} Hz")
@@ -333,7 +353,8 @@ class ExperimentConfig:
 
     def describe(self) -> str:
         shape = {
-            "prbs": f", clock {self.clock_period_s:g} s, seed {self.seed}",
+            "prbs": f", clock {self.clock_period_s:g} s, seed {self.seed}"
+                    + (f", inverse repeat every {self.inverse_repeat_clocks} clocks" if self.inverse_repeat_clocks else ""),
             "steps": f", each {self.clock_period_s:g} s",
             "multisine": f", {self.low_hz:g}-{self.high_hz:g} Hz",
             "chirp": f", {self.low_hz:g}-{self.high_hz:g} Hz",
@@ -363,7 +384,7 @@ class ExperimentConfig:
             return np.zeros(0)
         n, amplitude = self.samples(period_s), self.amplitude_volts
         if self.kind == "prbs":
-            return prbs(n, amplitude, self.clock_samples(period_s), self.seed)
+            return prbs(n, amplitude, self.clock_samples(period_s), self.seed, self.inverse_repeat_clocks)
         if self.kind == "steps":
             return steps(n, amplitude, self.clock_samples(period_s))
         if self.kind == "multisine":
