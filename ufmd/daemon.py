@@ -543,7 +543,8 @@ def _print_summary(system: System, out: TextIO) -> None:
     loop = system.loop
     telemetry = loop.telemetry
     record = telemetry.since(0)
-    running = _last_run(record["state"] == State.RUNNING) & (record["missed"] == 0)
+    # tracking: the cycles with a reference (an open-loop experiment has none)
+    running = _last_run(record["state"] == State.RUNNING) & (record["missed"] == 0) & np.isfinite(record["r_rad"])
     if np.count_nonzero(running) > 1:
         t = record["t_s"][running]
         t = t - t[0]
