@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import json
 import math
 import tracemalloc
 from pathlib import Path
@@ -16,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from daemon_process import running_daemon, wait_for
 from rig import run_cycles, sim_system
 from ufmd import config as config_mod
 from ufmd.arx import PAPER_FPA2
@@ -23,7 +25,7 @@ from ufmd.checks import SafetyConfig
 from ufmd.config import Config, ConfigError
 from ufmd.daemon import build_system
 from ufmd.excitation import Excitation, ExperimentJudge, angle_violation, predicted_angle_rad
-from ufmd.inbox import SetExperiment
+from ufmd.inbox import Reset, SetExperiment
 from ufmd.loop import VirtualClock
 from ufmd.messages import MessageError, command_request, parse_command_request
 from ufmd.parser import parse
@@ -314,7 +316,7 @@ def test_a_fault_during_an_experiment_latches_and_makes_the_output_safe():
     events = [loop.events.get_nowait().text for _ in range(loop.events.qsize())]
     assert "experiment steps ended by the fault" in events
     system.hal.faults.encoder_offset_rad = 0.0
-    loop.inbox.put(__import__("ufmd.inbox", fromlist=["Reset"]).Reset())
+    loop.inbox.put(Reset())
     loop.apply_inbox()
     loop.arm_and_start()
     run_cycles(loop, 50)
@@ -370,3 +372,41 @@ def test_an_open_loop_prbs_run_identifies_back_the_simulated_rigs_model(tmp_path
     assert model.dc_gain() == pytest.approx(PAPER_FPA2.dc_gain(), rel=0.01)
     assert row.validation.free_run_fit_percent >= 95.0  # on the last 30 %, simulated from rest
     assert math.isclose(data.ts_s, PERIOD_S, rel_tol=1e-6)
+
+
+# -- over Zenoh (starts a daemon) -------------------------------------------------------------------
+
+
+def test_zenoh_cmd_experiment_is_judged_played_and_shown_in_telemetry(tmp_path):
+    with running_daemon(tmp_path, "--config", str(_config(tmp_path))) as daemon, daemon.client() as client:
+        refused = client.command("experiment", {"kind": "prbs", "amplitude_volts": 20.0})
+        assert refused["ok"] is False and "outside the output limits [-5, 5] V" in refused["reason"]
+        drifting = client.command("experiment", {"kind": "prbs", "amplitude_volts": 3.0, "clock_period_s": 0.05})
+        assert drifting["ok"] is False and "model predicts the hub angle at" in drifting["reason"]
+        assert client.status()["state"] == "RUNNING" and client.status()["experiment"] == ""  # untouched
+
+        subscriber = client.subscribe_telemetry()
+        answer = client.command("experiment", {"kind": "prbs", "amplitude_volts": 2.0, "clock_period_s": 0.02,
+                                               "inverse_repeat_clocks": 32, "duration_s": 3.0})
+        assert answer["ok"], answer
+        assert answer["detail"].startswith("experiment prbs ±2 V, clock 0.02 s") and answer["detail"].endswith("from now")
+        started_s = answer["cycle"] * 0.01
+
+        def played():
+            sample = subscriber.try_recv()
+            batch = client.decode_sample(sample) if sample is not None else None
+            if batch is None or batch["t"][-1] < started_s:
+                return None
+            return [(u, x) for t, u, x in zip(batch["t"], batch["u"], batch["excitation"]) if t >= started_s]
+
+        samples = wait_for(played, 10.0, "telemetry of the experiment")
+        assert samples and all(u == x and abs(x) == 2.0 for u, x in samples)
+        def ended():
+            status = client.status()
+            return status if status["state"] == "IDLE" and status["experiment"] == "" else None
+
+        assert wait_for(ended, 15.0, "the open-loop experiment's end, disarmed")["output_volts"] == 0.0
+    audit = [json.loads(line) for line in (tmp_path / "state" / "audit.jsonl").read_text().splitlines()]
+    experiments = [r for r in audit if r["key"].endswith("/cmd/experiment")]
+    assert [r["result"] for r in experiments] == ["rejected", "rejected", "accepted"]
+    assert experiments[2]["arguments"]["inverse_repeat_clocks"] == 32
