@@ -220,7 +220,7 @@ class ControlLoop:
         self.excitation: Excitation | None = None  # the experiment playing, or to play from the next start
         self.excitation_volts = math.nan  # this cycle's excitation; NaN when none plays
         self._excitation_values: memoryview | None = None  # its volts, indexed by the cycle (Python floats)
-        self._excitation_open = False
+        self._excitation_open = False  # whether it plays open loop (its value then the output)
         self._excitation_start_cycle = 0
 
     # -- one cycle --------------------------------------------------------------------------
@@ -296,8 +296,9 @@ class ControlLoop:
         self.excitation_volts = math.nan
         if self.hal_lost:
             return r, self._safe_volts, computed
-        if self._excitation_values is not None and self.supervisor.state is State.RUNNING:
-            self._excite()
+        values = self._excitation_values
+        if values is not None and self.supervisor.state is State.RUNNING:
+            self._excite(values)
         if self.supervisor.state is State.RUNNING:
             excitation = self.excitation_volts
             if sample is None:
@@ -324,12 +325,11 @@ class ControlLoop:
         self.hal.safe()
         return r, self._safe_volts, computed
 
-    def _excite(self) -> None:
+    def _excite(self, values: memoryview) -> None:
         """This cycle's value of the experiment; after its last, the experiment ends."""
-        values = self._excitation_values
         index = self.cycle_index - self._excitation_start_cycle
-        if index < len(values):  # type: ignore[arg-type]
-            self.excitation_volts = values[index]  # type: ignore[index]
+        if index < len(values):
+            self.excitation_volts = values[index]
         else:
             self._end_experiment("done")
 
@@ -379,7 +379,7 @@ class ControlLoop:
         self.excitation = None
         self._excitation_values = None
         detail = f"experiment {excitation.name} {why}"
-        if self._excitation_open:
+        if excitation.open_loop:
             self.pid.reset()  # out of the loop while it played: no stale integral or derivative
             if disarm and self.supervisor.state is State.RUNNING:
                 self.supervisor.disarm()
@@ -469,7 +469,8 @@ class ControlLoop:
         refused = output_violation(excitation.config.extent(), excitation.describe(),
                                    (self.pid.law.lo, self.pid.law.hi))
         if refused is None and not math.isclose(excitation.period_s, self.period_s, rel_tol=1e-9):
-            refused = f"experiment {excitation.name}: made for a period of {excitation.period_s:g} s, not the loop's {self.period_s:g} s"
+            refused = (f"experiment {excitation.name}: made for a period of {excitation.period_s:g} s, "
+                       f"not the loop's {self.period_s:g} s")
         if refused is not None:
             raise TransitionError(refused)
         if self.excitation is not None:
