@@ -220,6 +220,8 @@ def _status(args: argparse.Namespace) -> int:
         if answer.get("gains_origin"):
             print(f"    {answer['gains_origin']}")
         print(f"  reference {answer['reference']}, cycle {answer['cycle']} at {answer['period_s'] * 1e3:g} ms")
+        if answer.get("experiment"):
+            print(f"  experiment {answer['experiment']}")
         print(f"  {loop['overruns']} overruns, {loop['missed_periods']} missed periods, {loop['misses']} cycles "
               "without a sample")
         print(f"  last second: wake p99 {_us(loop.get('wake_p99_us'))}, compute p99 {_us(loop.get('compute_p99_us'))}")
