@@ -131,7 +131,8 @@ def test_an_experiment_the_loop_period_cannot_play_is_refused(fields, error):
 def test_the_experiment_table_is_checked_with_the_configuration():
     with pytest.raises(ConfigError, match=r"x.toml: \[experiment\] clock_period_s = 0.025 s is not a whole number"):
         config_mod.parse('[experiment]\nkind = "prbs"\nclock_period_s = 0.025\n', "x.toml")
-    with pytest.raises(ConfigError, match=r"\[experiment\] experiment prbs ±6 V.* outside the output limits \[-5, 5\] V"):
+    limits = r"\[experiment\] experiment prbs ±6 V.* outside the output limits \[-5, 5\] V"
+    with pytest.raises(ConfigError, match=limits):
         config_mod.parse('[experiment]\nkind = "prbs"\namplitude_volts = 6.0\n', "x.toml")
     assert config_mod.parse('[experiment]\nkind = "chirp"\n', "x.toml").experiment.kind == "chirp"
 
@@ -143,7 +144,7 @@ def test_open_loop_the_output_is_the_excitation_and_the_pid_is_out_of_the_loop()
     system = sim_system()
     loop = system.loop
     excitation = _excitation(kind="prbs", amplitude_volts=0.5, clock_period_s=0.05, duration_s=5.0)
-    reply = loop.inbox.put(SetExperiment(excitation))
+    reply = loop.inbox.put(SetExperiment(excitation.config))
     loop.apply_inbox()
     assert reply.ok and "from now" in reply.detail
     run_cycles(loop, 300)
@@ -157,7 +158,8 @@ def test_open_loop_the_output_is_the_excitation_and_the_pid_is_out_of_the_loop()
 def test_open_loop_the_experiment_ends_disarmed_with_the_output_safe():
     system = sim_system()
     loop = system.loop
-    loop.inbox.put(SetExperiment(_excitation(kind="steps", amplitude_volts=0.5, clock_period_s=0.1, duration_s=1.0)))
+    loop.inbox.put(SetExperiment(ExperimentConfig(kind="steps", amplitude_volts=0.5, clock_period_s=0.1,
+                                                  duration_s=1.0)))
     loop.apply_inbox()
     run_cycles(loop, 150)
     record = loop.telemetry.since(0)
@@ -172,8 +174,8 @@ def test_open_loop_the_experiment_ends_disarmed_with_the_output_safe():
 def test_closed_loop_the_excitation_is_added_to_the_pids_output():
     system = sim_system()
     loop = system.loop
-    excitation = _excitation(kind="multisine", loop="closed", amplitude_volts=0.3, duration_s=3.0)
-    loop.inbox.put(SetExperiment(excitation))
+    loop.inbox.put(SetExperiment(ExperimentConfig(kind="multisine", loop="closed", amplitude_volts=0.3,
+                                                  duration_s=3.0)))
     loop.apply_inbox()
     run_cycles(loop, 400)
     record = loop.telemetry.since(0)
@@ -190,7 +192,7 @@ def test_an_experiment_set_before_the_start_plays_from_the_start():
     system = sim_system(running=False)
     loop = system.loop
     excitation = _excitation(kind="chirp", amplitude_volts=0.5, duration_s=2.0)
-    reply = loop.inbox.put(SetExperiment(excitation))
+    reply = loop.inbox.put(SetExperiment(excitation.config))
     loop.apply_inbox()
     assert reply.ok and "from the next start" in reply.detail
     run_cycles(loop, 50)
@@ -204,7 +206,7 @@ def test_an_experiment_set_before_the_start_plays_from_the_start():
 def test_the_cycle_allocates_nothing_that_stays_while_an_experiment_plays():
     system = sim_system()
     loop = system.loop
-    loop.inbox.put(SetExperiment(_excitation(kind="prbs", amplitude_volts=0.2, duration_s=120.0)))
+    loop.inbox.put(SetExperiment(ExperimentConfig(kind="prbs", amplitude_volts=0.2, duration_s=120.0)))
     loop.apply_inbox()
     run_cycles(loop, 500)  # warm: every path of the cycle has run
     tracemalloc.start()
@@ -232,14 +234,15 @@ def test_an_experiment_beyond_the_output_limits_is_refused_and_leaves_the_loop_u
     run_cycles(untouched.loop, 100)
     loop = system.loop
     changes, state = loop.changes, loop.supervisor.state
-    reply = loop.inbox.put(SetExperiment(_excitation(kind="prbs", amplitude_volts=20.0)))
+    reply = loop.inbox.put(SetExperiment(ExperimentConfig(kind="prbs", amplitude_volts=20.0)))
     loop.apply_inbox()
     assert not reply.ok
     assert reply.detail == ("experiment prbs ±20 V, clock 0.05 s, seed 0, 60 s, open loop spans [-20, 20] V, outside "
-                            "the output limits [-5, 5] V ([pid] output_min_volts, output_max_volts, inside the DAC's range)")
+                            "the output limits [-5, 5] V ([pid] output_min_volts, output_max_volts, inside the DAC's "
+                            "range)")
     assert loop.excitation is None and loop.supervisor.state is state is State.RUNNING and loop.changes == changes
     np.testing.assert_array_equal(_running_outputs(system, 200), _running_outputs(untouched, 200))
-    _, refused = ExperimentJudge(Config())(ExperimentConfig(kind="prbs", amplitude_volts=20.0), 0.0)
+    refused = ExperimentJudge(Config())(ExperimentConfig(kind="prbs", amplitude_volts=20.0), 0.0)
     assert refused == reply.detail  # the bus refuses it with the same words before it reaches the loop
 
 
@@ -252,12 +255,24 @@ def test_an_open_loop_experiment_predicted_to_leave_the_angle_limits_is_refused(
     assert capsys.readouterr().out == ""  # nothing ran
     experiment = ExperimentConfig(kind="prbs", amplitude_volts=1.0, clock_period_s=0.05)
     config = config_mod.parse(NO_DISTURBANCE_TOML, "x.toml")
-    _, refused = ExperimentJudge(config)(experiment, 0.0)
+    refused = ExperimentJudge(config)(experiment, 0.0)
     assert refused is not None and refused.startswith(
         "experiment prbs ±1 V, clock 0.05 s, seed 0, 60 s, open loop: the paper-fpa2 model predicts the hub angle at ")
     assert "outside [-1.3, 1.3] rad (the hub angle limits [-1.5, 1.5] rad less a margin of 0.2 rad)" in refused
     # Closed loop the PID holds the hub: the same excitation may play.
-    assert ExperimentJudge(config)(dataclasses.replace(experiment, loop="closed"), 0.0)[1] is None
+    assert ExperimentJudge(config)(dataclasses.replace(experiment, loop="closed"), 0.0) is None
+
+
+def test_an_experiment_the_loops_period_cannot_play_is_refused_by_the_loop_with_the_reason():
+    system = sim_system()
+    loop = system.loop
+    reply = loop.inbox.put(SetExperiment(ExperimentConfig(kind="steps", clock_period_s=0.015)))
+    loop.apply_inbox()
+    assert not reply.ok
+    assert reply.detail == ("experiment steps ±0.5 V, each 0.015 s, 60 s, open loop: clock_period_s = 0.015 s is not "
+                            "a whole number of loop periods (0.01 s)")
+    assert loop.excitation is None and loop.supervisor.state is State.RUNNING
+    assert ExperimentJudge(Config())(ExperimentConfig(kind="steps", clock_period_s=0.015), 0.0) == reply.detail
 
 
 def test_the_start_up_refusal_is_one_line_and_nothing_runs(tmp_path):
@@ -279,7 +294,7 @@ def test_the_prediction_is_what_the_simulated_rig_does():
     system = build_system(config, virtual_time=True)
     system.hal.open()
     loop = system.loop
-    loop.inbox.put(SetExperiment(excitation))
+    loop.inbox.put(SetExperiment(excitation.config))
     loop.arm_and_start()
     loop.run(VirtualClock(), lambda: loop.supervisor.state is State.FAULT, 6000)
     assert loop.supervisor.state is State.FAULT and "outside [-1.5, 1.5] rad" in loop.supervisor.fault_reason
@@ -301,7 +316,8 @@ def test_the_twin_predicts_the_drift_with_the_disturbance_it_has():
 def test_a_fault_during_an_experiment_latches_and_makes_the_output_safe():
     system = sim_system(running=False)
     loop = system.loop
-    loop.inbox.put(SetExperiment(_excitation(kind="steps", amplitude_volts=1.0, clock_period_s=0.2, duration_s=30.0)))
+    loop.inbox.put(SetExperiment(ExperimentConfig(kind="steps", amplitude_volts=1.0, clock_period_s=0.2,
+                                                  duration_s=30.0)))
     loop.arm_and_start()
     run_cycles(loop, 200)
     system.hal.faults.encoder_offset_rad = 0.5  # the encoder jumps by 0.5 rad
@@ -389,7 +405,8 @@ def test_zenoh_cmd_experiment_is_judged_played_and_shown_in_telemetry(tmp_path):
         answer = client.command("experiment", {"kind": "prbs", "amplitude_volts": 2.0, "clock_period_s": 0.02,
                                                "inverse_repeat_clocks": 32, "duration_s": 3.0})
         assert answer["ok"], answer
-        assert answer["detail"].startswith("experiment prbs ±2 V, clock 0.02 s") and answer["detail"].endswith("from now")
+        assert answer["detail"].startswith("experiment prbs ±2 V, clock 0.02 s")
+        assert answer["detail"].endswith("from now")
         started_s = answer["cycle"] * 0.01
 
         def played():

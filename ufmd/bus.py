@@ -423,10 +423,7 @@ class Bus:
         the hub angle the ring holds last, before it reaches the loop."""
         if self.experiment_judge is None or experiment.kind == "none":
             return
-        try:
-            _, refused = self.experiment_judge(experiment, self._hub_angle_rad())
-        except ValueError as exc:
-            raise MessageError(f"experiment {experiment.describe()}: {exc}") from None
+        refused = self.experiment_judge(experiment, self._hub_angle_rad())
         if refused is not None:
             raise MessageError(refused)
 

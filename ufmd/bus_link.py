@@ -29,7 +29,6 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from ufmd.excitation import Excitation
 from ufmd.inbox import Arm, Command, Disarm, Reset, SetExperiment, SetGains, SetReference, Start, Stop
 from ufmd.link import Link, LinkClosed
 from ufmd.loop import ControlLoop
@@ -181,15 +180,15 @@ class BusLink:
             outbox.popleft()
         return True
 
-    def _command(self, message: dict[str, Any]) -> Command:
+    @staticmethod
+    def _command(message: dict[str, Any]) -> Command:
         name = message["command"]
         if name == "gains":
             return SetGains(build(PidGains, message["gains"], "gains"))
         if name == "reference":
             return SetReference(build(ReferenceConfig, message["reference"], "reference").build())
-        if name == "experiment":  # computed whole here, between cycles, so that the cycle only indexes it
-            experiment = build(ExperimentConfig, message["experiment"], "experiment")
-            return SetExperiment(None if experiment.kind == "none" else Excitation.of(experiment, self.loop.period_s))
+        if name == "experiment":
+            return SetExperiment(build(ExperimentConfig, message["experiment"], "experiment"))
         return _COMMANDS[name]()
 
     def _reply(self, request_id: Any, ok: bool, detail: str, cycle: int, gains_revision: int = -1) -> dict[str, Any]:

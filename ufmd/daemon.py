@@ -102,12 +102,9 @@ def _install_experiment(config: Config, loop: ControlLoop) -> None:
     """The configured experiment ([experiment], `ufmd run --experiment`), judged as a request is,
     from rest at 0 rad (the encoder's zero is where the arm stands at start-up): refused with the
     reason, it ends the start-up."""
-    try:
-        excitation, refused = ExperimentJudge(config)(config.experiment, 0.0)
-    except ValueError as exc:
-        raise ConfigError(f"experiment {config.experiment.describe()}: {exc}") from None
+    refused = ExperimentJudge(config)(config.experiment, 0.0)
     if refused is None:
-        reply = loop.inbox.put(SetExperiment(excitation))
+        reply = loop.inbox.put(SetExperiment(config.experiment))
         loop.apply_inbox()
         refused = None if reply.ok else reply.detail
     if refused is not None:

@@ -118,21 +118,23 @@ class ExperimentJudge:
         self.config = config
         self._plant: tuple[ArxModel, Disturbance] | None = None  # the twin's, loaded at the first open-loop request
 
-    def __call__(self, experiment: ExperimentConfig, start_rad: float) -> tuple[Excitation, str | None]:
-        """The excitation, and why it may not be played from rest at `start_rad` (None if it
-        may); ValueError when it cannot be made at the loop's period."""
+    def __call__(self, experiment: ExperimentConfig, start_rad: float) -> str | None:
+        """Why `experiment` may not be played from rest at `start_rad` (None if it may)."""
         config = self.config
-        excitation = Excitation.of(experiment, config.loop.period_s)
         limits = (config.pid.output_min_volts, config.pid.output_max_volts)
         refused = output_violation(experiment.extent(), experiment.describe(), limits)
-        if refused is None and excitation.open_loop:
-            if not math.isfinite(start_rad):
-                return excitation, (f"experiment {experiment.describe()}: the hub angle is not known (no sample yet), "
-                                    "so its drift cannot be predicted")
-            if self._plant is None:
-                from ufmd.config import twin_plant
+        if refused is not None or experiment.loop != "open":
+            return refused
+        try:
+            excitation = Excitation.of(experiment, config.loop.period_s)
+        except ValueError as exc:
+            return f"experiment {experiment.describe()}: {exc}"
+        if not math.isfinite(start_rad):
+            return (f"experiment {experiment.describe()}: the hub angle is not known (no sample yet), so its drift "
+                    "cannot be predicted")
+        if self._plant is None:
+            from ufmd.config import twin_plant
 
-                self._plant = twin_plant(config)
-            model, disturbance = self._plant
-            refused = angle_violation(excitation, model, config.safety, start_rad, disturbance)
-        return excitation, refused
+            self._plant = twin_plant(config)
+        model, disturbance = self._plant
+        return angle_violation(excitation, model, config.safety, start_rad, disturbance)

@@ -12,9 +12,8 @@ import queue
 import threading
 from dataclasses import dataclass, field
 
-from ufmd.excitation import Excitation
 from ufmd.pid import PidGains
-from ufmd.reference import Reference
+from ufmd.reference import ExperimentConfig, Reference
 
 
 class Reply:
@@ -55,9 +54,10 @@ class SetReference(Command):
 
 @dataclass(frozen=True)
 class SetExperiment(Command):
-    """Play `excitation` (from now if running, else from the next start); None ends the one playing."""
+    """Play `experiment` (from now if running, else from the next start); kind "none" ends the
+    one playing."""
 
-    excitation: Excitation | None
+    experiment: ExperimentConfig
 
 
 @dataclass(frozen=True)

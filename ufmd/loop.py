@@ -42,7 +42,7 @@ from ufmd.hal import Hal, HalDisconnected, HalError, Sample
 from ufmd.excitation import Excitation
 from ufmd.inbox import Arm, Command, Disarm, Inbox, Reset, SetExperiment, SetGains, SetReference, Start, Stop
 from ufmd.pid import NonFiniteInput, Pid
-from ufmd.reference import Reference
+from ufmd.reference import ExperimentConfig, Reference
 from ufmd.safety import State, Supervisor, TransitionError, output_violation, reference_violation
 from ufmd.telemetry import TelemetryRing
 
@@ -431,7 +431,7 @@ class ControlLoop:
                 self.pid.reset()
                 detail = "armed"
             elif isinstance(command, SetExperiment):
-                detail = self._set_experiment(command.excitation)
+                detail = self._set_experiment(command.experiment)
             elif isinstance(command, Start):
                 sup.start()
                 self._run_start_cycle = self._excitation_start_cycle = self.cycle_index
@@ -462,17 +462,18 @@ class ControlLoop:
         self.events.put(LoopEvent(self.cycle_index, "command", detail))
         command.reply.complete(True, detail, self.cycle_index, self.gains_revision)
 
-    def _set_experiment(self, excitation: Excitation | None) -> str:
-        """Play `excitation` from now (running) or the next start; None ends the one playing."""
-        if excitation is None:
+    def _set_experiment(self, experiment: ExperimentConfig) -> str:
+        """Play `experiment` from now (running) or the next start, its excitation computed whole
+        now; kind "none" ends the one playing."""
+        if experiment.kind == "none":
             return self._end_experiment("ended on request") if self.excitation is not None else "no experiment playing"
-        refused = output_violation(excitation.config.extent(), excitation.describe(),
-                                   (self.pid.law.lo, self.pid.law.hi))
-        if refused is None and not math.isclose(excitation.period_s, self.period_s, rel_tol=1e-9):
-            refused = (f"experiment {excitation.name}: made for a period of {excitation.period_s:g} s, "
-                       f"not the loop's {self.period_s:g} s")
+        refused = output_violation(experiment.extent(), experiment.describe(), (self.pid.law.lo, self.pid.law.hi))
         if refused is not None:
             raise TransitionError(refused)
+        try:
+            excitation = Excitation.of(experiment, self.period_s)
+        except ValueError as exc:
+            raise TransitionError(f"experiment {experiment.describe()}: {exc}") from None
         if self.excitation is not None:
             self._end_experiment("replaced", disarm=False)
         self.excitation = excitation

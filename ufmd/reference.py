@@ -250,8 +250,8 @@ def prbs(
     the repeat's frequency (its spectrum holds the odd harmonics of 1/(2 inverse_repeat) clocks).
     """
     if samples < 0 or hold_samples < 1 or inverse_repeat < 0:
-        raise ValueError(f"prbs: samples = {samples}, hold_samples = {hold_samples}, inverse_repeat = {inverse_repeat}: "
-                         "expected >= 0, >= 1 and >= 0")
+        raise ValueError(f"prbs: samples = {samples}, hold_samples = {hold_samples}, inverse_repeat = "
+                         f"{inverse_repeat}: expected >= 0, >= 1 and >= 0")
     count = -(-samples // hold_samples)
     rng = np.random.default_rng(seed)
     if inverse_repeat:
@@ -342,7 +342,8 @@ class ExperimentConfig:
             if not 0.0 < getattr(self, name) <= MAX_TIME_S:
                 raise ValueError(f"{name} = {getattr(self, name)!r}: expected > 0 and <= {MAX_TIME_S:g} s")
         if not 0 <= self.inverse_repeat_clocks <= MAX_EXPERIMENT_SAMPLES:
-            raise ValueError(f"inverse_repeat_clocks = {self.inverse_repeat_clocks!r}: expected 0 .. {MAX_EXPERIMENT_SAMPLES}")
+            raise ValueError(f"inverse_repeat_clocks = {self.inverse_repeat_clocks!r}: expected 0 .. "
+                             f"{MAX_EXPERIMENT_SAMPLES}")
         if not 0.0 < self.low_hz < self.high_hz <= MAX_FREQUENCY_HZ:
             raise ValueError(f"low_hz = {self.low_hz!r}, high_hz = {self.high_hz!r}: expected "
                              f"0 < low_hz < high_hz <= {MAX_FREQUENCY_HZ:g} Hz")
@@ -352,9 +353,9 @@ class ExperimentConfig:
         return _around(0.0, self.amplitude_volts)
 
     def describe(self) -> str:
+        repeat = f", inverse repeat every {self.inverse_repeat_clocks} clocks" if self.inverse_repeat_clocks else ""
         shape = {
-            "prbs": f", clock {self.clock_period_s:g} s, seed {self.seed}"
-                    + (f", inverse repeat every {self.inverse_repeat_clocks} clocks" if self.inverse_repeat_clocks else ""),
+            "prbs": f", clock {self.clock_period_s:g} s, seed {self.seed}{repeat}",
             "steps": f", each {self.clock_period_s:g} s",
             "multisine": f", {self.low_hz:g}-{self.high_hz:g} Hz",
             "chirp": f", {self.low_hz:g}-{self.high_hz:g} Hz",
