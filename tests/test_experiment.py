@@ -112,6 +112,8 @@ def test_a_multisine_has_power_at_its_harmonics_only_and_a_chirp_sweeps_its_band
     ({"loop": "half"}, "loop = 'half'"),
     ({"amplitude_volts": 0.0}, "amplitude_volts = 0.0: expected > 0"),
     ({"low_hz": 5.0, "high_hz": 1.0}, "expected 0 < low_hz < high_hz"),
+    ({"seed": -1}, "seed = -1: expected >= 0"),
+    ({"inverse_repeat_clocks": -2}, "inverse_repeat_clocks = -2: expected 0"),
 ])
 def test_a_malformed_experiment_is_refused_with_the_field(fields, error):
     with pytest.raises(ValueError, match=error):

@@ -341,6 +341,8 @@ class ExperimentConfig:
         for name in ("duration_s", "clock_period_s"):
             if not 0.0 < getattr(self, name) <= MAX_TIME_S:
                 raise ValueError(f"{name} = {getattr(self, name)!r}: expected > 0 and <= {MAX_TIME_S:g} s")
+        if self.seed < 0:
+            raise ValueError(f"seed = {self.seed!r}: expected >= 0")
         if not 0 <= self.inverse_repeat_clocks <= MAX_EXPERIMENT_SAMPLES:
             raise ValueError(f"inverse_repeat_clocks = {self.inverse_repeat_clocks!r}: expected 0 .. "
                              f"{MAX_EXPERIMENT_SAMPLES}")
