@@ -160,7 +160,7 @@ def test_the_help_opens_with_what_ufmd_does_and_the_cmd_help_lists_the_reference
     assert top.splitlines()[2].startswith("ufmd runs the PID control loop of the underwater flexible manipulator")
     assert "ufmd cmd stop" in top and "130 interrupted" in top
     cmd = ufmd("cmd", "--help").stdout
-    assert "{bang-bang,step,square,sine,hold}" in cmd and "stop       the output safe, then the daemon ends" in cmd
+    assert "{bang-bang,step,square,sine,hold,none,prbs,multisine,chirp,steps}" in cmd and "stop       the output safe, then the daemon ends" in cmd
 
 
 def complete(line: str, tmp_path: Path) -> list[str]:

@@ -37,6 +37,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
+import numpy as np
 import zenoh
 
 from ufmd import messages
@@ -428,10 +429,12 @@ class Bus:
             raise MessageError(refused)
 
     def _hub_angle_rad(self) -> float:
-        """The last measured hub angle in the ring; NaN when there is none."""
-        seq = self.ring.seq
-        angles = self.ring.since(seq - 1)["y_rad"] if seq else ()
-        return float(angles[-1]) if len(angles) else math.nan
+        """The last hub angle measured in the ring's last second (a cycle without a sample has
+        none); NaN when there is none."""
+        recent = max(1, round(1.0 / self.period_s))
+        angles = self.ring.since(max(0, self.ring.seq - recent))["y_rad"]
+        finite = angles[np.isfinite(angles)]
+        return float(finite[-1]) if len(finite) else math.nan
 
     def _forward(self, pending: _Pending, request: dict[str, Any]) -> None:
         request_id = next(self._ids)

@@ -90,7 +90,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                          description="Send a command to the daemon; it answers with what it did.")
     cmd.add_argument("name", choices=COMMANDS, metavar="COMMAND", help=", ".join(COMMANDS))
     kinds = tuple(dict.fromkeys(ReferenceConfig.KINDS + ExperimentConfig.KINDS))
-    cmd.add_argument("--kind", choices=kinds, metavar="KIND",
+    cmd.add_argument("--kind", choices=kinds,
                      help="for reference: the waveform; for experiment: the excitation (see below)")
     for name in sorted(REFERENCE_FIELDS - {"kind"}):
         cmd.add_argument(f"--{name.replace('_', '-')}", dest=name, type=float, metavar="X",
