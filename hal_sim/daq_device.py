@@ -17,11 +17,13 @@ from dataclasses import dataclass, field
 from typing import Callable, Literal
 
 from hal_sim.simhal import SimHal, SimRigConfig
-from ufmd.hal import STATUS_ACCEL_SATURATED
+from ufmd.hal import STATUS_ACCEL_SATURATED, STATUS_ENCODER_FAULT
 from ufmd.protocol.facts import (
     ACCEL_CODE_MAX,
     ACCEL_CODE_MIN,
     DEV_ACCEL_SATURATED,
+    DEV_DAC_FAULT,
+    DEV_ENCODER_FAULT,
     DEV_NOT_CONFIGURED,
     DEV_OUTPUT_SAFE,
     DEV_RX_ERROR,
@@ -169,6 +171,8 @@ class EmulatedDaq:
         accel_code = self.scaling.accel_code(accel) if math.isfinite(accel) else ACCEL_CODE_MAX
         if sample.status & STATUS_ACCEL_SATURATED or accel_code in (ACCEL_CODE_MIN, ACCEL_CODE_MAX):
             status |= DEV_ACCEL_SATURATED
+        if sample.status & STATUS_ENCODER_FAULT:
+            status |= DEV_ENCODER_FAULT
         t_s = sample.t_s if self.config.clock == "lockstep" else self._elapsed_s()
         return SampleReply(
             seq, self.last_output_seq, status, self._counts(sample.hub_angle_rad), accel_code, self._time_us(t_s)
@@ -177,11 +181,16 @@ class EmulatedDaq:
     def _command(self, command: Command) -> None:
         """Drive the DAC, or ignore the frame (unconfigured, or a watchdog trip not yet cleared:
         a stale command of a host that stalled must not drive again), or reject it (a code
-        beyond the DAC's: RX_ERROR, output safe). Only an applied frame advances command_seq."""
+        beyond the DAC's: RX_ERROR, output safe), or fail to apply it (the rig's injected DAC
+        failure: DAC_FAULT, output safe). Only an applied frame advances command_seq."""
         if not self.configured or self.tripped:
             return
         if not 0 <= command.dac_code <= self.scaling.dac_max_code:
             self.reject_frame()
+            self._go_safe()
+            return
+        if self.rig.faults.dac_fails:  # the rig's write would raise: the board reports it instead
+            self._latched |= DEV_DAC_FAULT
             self._go_safe()
             return
         self.rig.write(self.scaling.dac_volts(command.dac_code))

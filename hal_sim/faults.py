@@ -12,7 +12,10 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-FaultKind = Literal["encoder-jump", "encoder-stuck", "accel-nan", "accel-saturated", "dac-failure", "read-timeout"]
+FaultKind = Literal[
+    "encoder-jump", "encoder-stuck", "encoder-fault", "accel-nan", "accel-saturated", "sample-stale", "dac-failure",
+    "read-timeout",
+]
 FAULT_KINDS: tuple[str, ...] = FaultKind.__args__  # type: ignore[attr-defined]
 
 
@@ -31,7 +34,7 @@ class ScheduledFault:
 
 
 class FaultInjector:
-    __slots__ = ("encoder_stuck", "encoder_offset_rad", "accel", "dac_fails", "read_times_out")
+    __slots__ = ("encoder_stuck", "encoder_offset_rad", "encoder_fault", "accel", "sample_stale", "dac_fails", "read_times_out")
 
     def __init__(self) -> None:
         self.clear()
@@ -39,7 +42,9 @@ class FaultInjector:
     def clear(self) -> None:
         self.encoder_stuck = False
         self.encoder_offset_rad = 0.0
+        self.encoder_fault = False  # the encoder interface reports a fault (a lost signal)
         self.accel: str | None = None  # None, "nan" or "saturated"
+        self.sample_stale = False  # the sample's time stands still (a device clock that stopped)
         self.dac_fails = False
         self.read_times_out = False
 
@@ -48,6 +53,12 @@ class FaultInjector:
 
     def encoder_jump(self, rad: float) -> None:
         self.encoder_offset_rad += rad
+
+    def encoder_signal_lost(self) -> None:
+        self.encoder_fault = True
+
+    def stale_samples(self) -> None:
+        self.sample_stale = True
 
     def accel_non_finite(self) -> None:
         self.accel = "nan"
@@ -69,6 +80,10 @@ class FaultInjector:
                 self.encoder_jump(fault.rad)
         elif kind == "encoder-stuck":
             self.encoder_stuck = on
+        elif kind == "encoder-fault":
+            self.encoder_fault = on
+        elif kind == "sample-stale":
+            self.sample_stale = on
         elif kind in ("accel-nan", "accel-saturated"):
             self.accel = ("nan" if kind == "accel-nan" else "saturated") if on else None
         elif kind == "dac-failure":

@@ -26,6 +26,7 @@ from ufmd.arx import ArxModel, ModelError, load_model
 from ufmd.hal import (
     STATUS_ACCEL_SATURATED,
     STATUS_DEVICE_SAFE,
+    STATUS_ENCODER_FAULT,
     STATUS_OK,
     DeviceRanges,
     Hal,
@@ -99,6 +100,7 @@ class SimHal(Hal):
         self._t0_s: float | None = None  # the cycle time of the first read since open: the plant's 0
         self._accel = 0.0
         self._encoder_rad = 0.0  # the encoder's last reading (a stuck encoder keeps it)
+        self._sample_t_s = 0.0  # the last sample's time (a stale sample repeats it)
         self.faults.clear()
         # (time, fault, on) in time order: what the fault schedule does next
         self._fault_events = sorted(
@@ -129,6 +131,9 @@ class SimHal(Hal):
             faults.switch(fault, on)
         if faults.read_times_out:
             raise HalTimeout("sim: no sample within the read deadline (injected)")
+        if faults.sample_stale:
+            t_s = self._sample_t_s
+        self._sample_t_s = t_s
         theta = self._plant.y + self._disturbance(self.config.disturbance.output_rad)
         if self.config.angle_noise_rad:
             theta += self.config.angle_noise_rad * float(self._rng.standard_normal())
@@ -145,6 +150,8 @@ class SimHal(Hal):
             accel, saturated = self.config.accel_range_mps2, True
         if saturated:
             status |= STATUS_ACCEL_SATURATED
+        if faults.encoder_fault:
+            status |= STATUS_ENCODER_FAULT
         return Sample(t_s, angle, accel, status)
 
     def write(self, volts: float) -> None:

@@ -135,6 +135,15 @@ def test_each_fault_has_its_words(fault, words):
     assert describe_fault(fault, LIMITS, 0.5, 1.0, 3, 2, 1.0625, math.nan, math.inf) == words
 
 
+def test_motion_while_the_samples_time_stands_is_called_a_stale_sample_not_a_jump():
+    """No time passed between the two samples, so any motion beyond the slack trips the jump
+    check: its words name the clock that stopped (an arm that moves keeps the stale check's
+    count from ever being reached)."""
+    assert describe_fault(FAULT_JUMP, LIMITS, 0.5, 1.0, 0, 1, 1.0, 0.875, 0.0) == (
+        "sample stale: time 1.0 s not advancing while the hub angle moved +0.3750 rad (beyond 0.25 rad of encoder slack)"
+    )
+
+
 def test_a_code_that_is_no_fault_has_no_words():
     with pytest.raises(ValueError, match="fault code 99"):
         describe_fault(99, LIMITS, 0.0, 0.0, 0, 0, 0.0, 0.0, 0.0)

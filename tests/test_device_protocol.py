@@ -28,6 +28,8 @@ from ufmd.protocol.can_frames import SYNC_ID, CanIds, FeedbackA, FeedbackB, Hell
 from ufmd.protocol.can_frames import decode as can_decode
 from ufmd.protocol.can_frames import encode as can_encode
 from ufmd.protocol.facts import (
+    DEV_DAC_FAULT,
+    DEV_ENCODER_FAULT,
     DEV_NOT_CONFIGURED,
     DEV_OUTPUT_SAFE,
     DEV_RX_ERROR,
@@ -149,6 +151,37 @@ def test_a_rejected_command_makes_the_output_safe_and_leaves_command_seq():
     daq.handle(Command(3, drive_code(daq)))
     reply = sample(daq, 4)
     assert reply.command_seq == 3 and not reply.status & DEV_OUTPUT_SAFE
+
+
+# -- (3b) the rig's faults reach the host through the status bits and the clock ---------------
+
+
+def test_a_dac_that_fails_is_reported_as_dac_fault_and_the_board_answers_on():
+    """The rig's injected DAC failure used to raise in the board's thread, which ended it: the
+    host then saw timeouts instead of the DAC fault the protocol reports."""
+    daq = board()
+    hello(daq)
+    daq.handle(Command(1, drive_code(daq)))
+    daq.rig.faults.dac_write_failure()
+    daq.handle(Command(2, drive_code(daq)))
+    reply = sample(daq, 1)
+    assert reply.status & (DEV_DAC_FAULT | DEV_OUTPUT_SAFE) == DEV_DAC_FAULT | DEV_OUTPUT_SAFE
+    assert reply.command_seq == 1 and daq.applied_volts == 0.0  # not applied
+    assert not sample(daq, 2).status & DEV_DAC_FAULT  # reported once per failed COMMAND
+    daq.rig.faults.clear()
+    daq.handle(Command(3, drive_code(daq)))
+    assert sample(daq, 3).command_seq == 3 and not daq.output_is_safe
+
+
+def test_an_encoder_fault_and_a_stopped_clock_of_the_rig_reach_the_sample():
+    daq = board()
+    hello(daq)
+    first = sample(daq, 1)
+    daq.rig.faults.encoder_signal_lost()
+    daq.rig.faults.stale_samples()
+    for seq in (2, 3):
+        reply = sample(daq, seq)
+        assert reply.status & DEV_ENCODER_FAULT and reply.t_us == first.t_us
 
 
 # -- (4) an over-long serial frame sets RX_ERROR ------------------------------------------------

@@ -159,6 +159,11 @@ def describe_fault(
         return f"accelerometer saturated ({accel_mps2:.3g} m/s^2)"
     if fault == FAULT_ANGLE_LIMIT:
         return f"hub angle {angle_rad:.4f} rad outside [{limits.angle_min_rad}, {limits.angle_max_rad}] rad"
+    if fault == FAULT_JUMP and not t_s > last_t_s:  # no time passed: a sample clock that stands, not the hub
+        return (
+            f"sample stale: time {t_s} s not advancing while the hub angle moved "
+            f"{angle_rad - last_angle_rad:+.4f} rad (beyond {limits.jump_slack_rad:.2g} rad of encoder slack)"
+        )
     if fault == FAULT_JUMP:
         return (
             f"hub angle jumped {angle_rad - last_angle_rad:+.4f} rad in "
