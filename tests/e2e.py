@@ -3,9 +3,12 @@ device, and the daemon's printed tracking summary read back as numbers."""
 
 from __future__ import annotations
 
+import contextlib
 import re
 from dataclasses import dataclass
+from typing import Any, Callable, Mapping
 
+from hal_factories import can_device, serial_device
 from ufmd.config import Config, parse
 
 _SEGMENT = re.compile(
@@ -63,3 +66,14 @@ def _toml_value(value: object) -> str:
 
 def daemon_config(backend: str, table: dict[str, object], extra: str = "") -> Config:
     return parse(daemon_toml(backend, table) + extra, f"<{backend} test config>")
+
+
+def emulated_device(
+    link: str, settings: Mapping[str, object]
+) -> tuple[contextlib.AbstractContextManager, Callable[[Any], Config]]:
+    """An emulated board on `link` ("serial" or "can"), in lockstep with its host, not yet
+    started, and the daemon's configuration for the board once started, its driver given
+    `settings` (deadlines, watchdog)."""
+    if link == "serial":
+        return serial_device(), lambda d: daemon_config("serial", {"port": d.port, **settings})
+    return can_device(), lambda d: daemon_config("can", {"interface": "virtual", "channel": d.channel, **settings})

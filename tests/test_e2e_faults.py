@@ -15,8 +15,7 @@ import contextlib
 import pytest
 
 from conditions import wait_until
-from e2e import daemon_config
-from hal_factories import can_device, serial_device
+from e2e import emulated_device
 from ufmd.daemon import build_system
 from hal_sim.link_faults import ALL
 from ufmd.safety import SafetyConfig, State
@@ -51,18 +50,10 @@ CASES = [("serial", name) for name in FAULTS] + [("can", name) for name in {**FA
 ONCE_CASES = [("serial", name) for name in ONCE] + [("can", name) for name in {**ONCE, **CAN_ONCE}]
 
 
-def _device_and_config(link: str):
-    if link == "serial":
-        device = serial_device()
-        return device, lambda d: daemon_config("serial", {"port": d.port, **LINK})
-    device = can_device()
-    return device, lambda d: daemon_config("can", {"interface": "virtual", "channel": d.channel, **LINK})
-
-
 @contextlib.contextmanager
 def driving(link: str):
     """The daemon's loop on the emulated device, armed, running and driving the motor hard."""
-    device_cm, config_for = _device_and_config(link)
+    device_cm, config_for = emulated_device(link, LINK)
     with device_cm as device:
         system = build_system(config_for(device), virtual_time=True)
         system.hal.open()
