@@ -26,8 +26,8 @@ from ufmd.checks import (
 
 # Round binary numbers, so that each edge is exact: 16 rad/s, two counts of 0.125 rad of slack.
 CONFIG = SafetyConfig(hub_angle_min_rad=-10.0, hub_angle_max_rad=10.0, max_hub_speed_rad_s=16.0,
-                      stuck_cycles=3, stuck_min_volts=1.0, stale_cycles=2)
-LIMITS = sample_limits(CONFIG, 0.125, (-50.0, 50.0))
+                      stuck_s=0.1875, stuck_min_volts=1.0, stale_cycles=2)
+LIMITS = sample_limits(CONFIG, 0.125, (-50.0, 50.0), 0.0625)  # stuck after 3 samples
 FRESH = (math.nan, math.nan, 0, 0)  # no sample yet
 
 

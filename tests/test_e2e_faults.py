@@ -34,7 +34,7 @@ FAULTS = {  # name: (inject, what the latched fault's reason says, cycles to det
     # Every output frame lost: every other read reports the gap, so the window's share trips it.
     "dropped command": (lambda d: d.faults.drop_commands(ALL), "SequenceGap", WINDOW_BUDGET_ALTERNATE),
     "disconnection": (lambda d: d.faults.disconnect(), "HalDisconnected", 2),
-    "stuck encoder": (lambda d: d.daq.rig.faults.stuck_encoder(), "encoder stuck", SafetyConfig().stuck_cycles + 1),
+    "stuck encoder": (lambda d: d.daq.rig.faults.stuck_encoder(), "encoder stuck", round(SafetyConfig().stuck_s / 0.01) + 1),
 }
 CAN_FAULTS = {
     "bus error": (lambda d: d.faults.bus_error(), "BusError", BUDGET),

@@ -9,6 +9,7 @@ import pytest
 
 from hal_sim.simhal import SimHal, SimRigConfig
 from rig import run_cycles, sim_system
+from ufmd.config import LoopConfig
 from ufmd.inbox import Arm, Reset, Start
 from ufmd.loop import VirtualClock
 from ufmd.reference import ReferenceConfig
@@ -68,12 +69,24 @@ def test_an_encoder_fault_the_device_reports_is_a_fault():
 
 
 def test_a_stuck_encoder_is_caught_after_the_configured_cycles():
-    system = sim_system(safety=SafetyConfig(stuck_cycles=10, stuck_min_volts=0.5))
+    system = sim_system(safety=SafetyConfig(stuck_s=0.1, stuck_min_volts=0.5))
     run_cycles(system.loop, 101)  # the reference has just stepped: the output is large
     system.hal.faults.stuck_encoder()
     cycles = run_until_fault(system, 50)
     assert cycles == 10  # ten readings equal to the last good one
     assert_faulted_this_cycle(system, "encoder stuck")
+
+
+@pytest.mark.parametrize("period_s", [0.01, 0.001])
+def test_a_stuck_encoder_latches_after_stuck_s_whatever_the_period_before_the_arm_leaves_its_limits(period_s):
+    """Counted in cycles (100), it took 1 s at 100 Hz, and the arm, driven blind meanwhile, ran
+    on to 3.1 rad, twice its limits, which a stuck encoder hides from the limit check."""
+    system = sim_system(loop=LoopConfig(period_s=period_s))
+    run_cycles(system.loop, round(1.05 / period_s))  # the reference has just stepped: the output is large
+    system.hal.faults.stuck_encoder()
+    assert run_until_fault(system, 1000) == round(SafetyConfig().stuck_s / period_s)
+    assert "encoder stuck" in system.loop.supervisor.fault_reason
+    assert abs(system.hal.hub_angle_rad) < 0.5 * SafetyConfig().hub_angle_max_rad
 
 
 def test_leaving_the_angle_limits_is_a_fault():

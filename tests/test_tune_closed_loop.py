@@ -71,7 +71,7 @@ def test_a_diverging_candidate_is_marked_and_does_not_touch_the_others():
         (PAPER_FPA_GAINS, {}, SafetyConfig(hub_angle_min_rad=-0.31, hub_angle_max_rad=0.31, reference_margin_rad=0.0),
          "outside [-0.31, 0.31] rad"),  # the overshoot of the first step
         (PAPER_FPA_GAINS, {}, SafetyConfig(max_hub_speed_rad_s=0.5), "hub angle jumped"),
-        (PAPER_FPA_GAINS, {"encoder_counts_per_rev": 64}, SafetyConfig(stuck_cycles=3, stuck_min_volts=0.5),
+        (PAPER_FPA_GAINS, {"encoder_counts_per_rev": 64}, SafetyConfig(stuck_s=0.03, stuck_min_volts=0.5),
          "encoder stuck"),  # a coarse encoder lags the first step
     ],
     ids=["accelerometer", "angle-limits", "jump", "stuck-encoder"],

@@ -30,7 +30,9 @@ class SafetyConfig:
     reference_margin_rad: float = 0.2  # a requested reference must stay this far inside the limits
     max_hub_speed_rad_s: float = 20.0  # faster than this between two samples, by their own times, is a jump
     stale_cycles: int = 3  # the sample time has not advanced for this many cycles
-    stuck_cycles: int = 100  # encoder unchanged this long while driving hard ...
+    # Encoder unchanged this long while driving hard (a time, not cycles: the arm runs blind
+    # meanwhile, and 100 cycles at 100 Hz let it run past twice its limits) ...
+    stuck_s: float = 0.1
     stuck_min_volts: float = 1.0  # ... with at least this output
     max_consecutive_overruns: int = 5
     max_late_s: float = 0.2  # a wake this late while running: the arm went without control that long
@@ -47,10 +49,10 @@ class SafetyConfig:
             raise ValueError("hub_angle_min_rad must be below hub_angle_max_rad")
         if not 0 <= self.reference_margin_rad < 0.5 * (self.hub_angle_max_rad - self.hub_angle_min_rad):
             raise ValueError(f"reference_margin_rad = {self.reference_margin_rad!r}: expected >= 0 and below half the angle range")
-        for name in ("max_hub_speed_rad_s", "stuck_min_volts", "max_late_s", "max_miss_gap_s", "miss_window_s"):
+        for name in ("max_hub_speed_rad_s", "stuck_s", "stuck_min_volts", "max_late_s", "max_miss_gap_s", "miss_window_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} = {getattr(self, name)!r}: expected > 0")
-        for name in ("stale_cycles", "stuck_cycles", "max_consecutive_overruns"):
+        for name in ("stale_cycles", "max_consecutive_overruns"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} = {getattr(self, name)!r}: expected >= 1")
         if not 0 <= self.max_miss_fraction < 1:
@@ -79,14 +81,15 @@ class SampleLimits(NamedTuple):
     accel_max_mps2: float
     max_hub_speed_rad_s: float
     jump_slack_rad: float  # two encoder counts: quantisation never reads as a jump
-    stuck_cycles: int
+    stuck_cycles: int  # `stuck_s` at the loop's period
     stuck_min_volts: float
     stale_cycles: int
 
 
 def sample_limits(
-    config: SafetyConfig, encoder_resolution_rad: float, accel_range_mps2: tuple[float, float]
+    config: SafetyConfig, encoder_resolution_rad: float, accel_range_mps2: tuple[float, float], period_s: float
 ) -> SampleLimits:
+    """The limits for samples `period_s` apart."""
     accel_min, accel_max = accel_range_mps2
     return SampleLimits(
         angle_min_rad=config.hub_angle_min_rad,
@@ -95,7 +98,7 @@ def sample_limits(
         accel_max_mps2=accel_max,
         max_hub_speed_rad_s=config.max_hub_speed_rad_s,
         jump_slack_rad=2.0 * encoder_resolution_rad,
-        stuck_cycles=config.stuck_cycles,
+        stuck_cycles=max(1, round(config.stuck_s / period_s)),
         stuck_min_volts=config.stuck_min_volts,
         stale_cycles=config.stale_cycles,
     )

@@ -62,7 +62,7 @@ class Supervisor:
         self.fault_count = 0
         self.misses = 0  # cycles without a usable sample, over the whole run
         self.late_wakes = 0  # wakes a period or more late, over the whole run
-        self._limits = sample_limits(config, info.encoder_resolution_rad, info.accel_range_mps2)
+        self._limits = sample_limits(config, info.encoder_resolution_rad, info.accel_range_mps2, period_s)
         self._gap_cycles = max(1, round(config.max_miss_gap_s / period_s))  # misses in a row that fault
         self._window_cycles = max(1, round(config.miss_window_s / period_s))
         self._window_budget = int(config.max_miss_fraction * self._window_cycles)

@@ -110,7 +110,7 @@ def simulate(rig: Rig, scenario: Scenario, gains: np.ndarray) -> ClosedLoopRun:
     d_out = np.array([rig.disturbance.output_rad(float(x)) for x in t])
     counts = rig.encoder_counts_per_rev
     limits = sample_limits(rig.safety, math.tau / counts if counts else 0.0,
-                           (-rig.accel_range_mps2, rig.accel_range_mps2))
+                           (-rig.accel_range_mps2, rig.accel_range_mps2), scenario.period_s)
     arx = rig_model.arx_coefficients(model)
     p, n = gains.shape[0], len(t)
     y = np.empty((p, n))
