@@ -208,10 +208,10 @@ KINDS = (
           **dict.fromkeys(("serial", "can"), On(rig_fault("dac_write_failure"), "the device reports a DAC fault", 2))},
          at_rest="nothing is written while the output is held safe"),
     Kind("timeout", "no reply (read timeout)",
-         f"`max_miss_gap_s` ({SAFETY.max_miss_gap_s:g} s): misses in a row; a board's deadline 20 ms here",
+         f"`max_miss_gap_s` ({SAFETY.max_miss_gap_s:g} s): misses in a row; a board's deadline 50 ms here",
          {"sim": On(rig_fault("read_timeout"), "HalTimeout", GAP),
           **dict.fromkeys(("serial", "can"), On(link_fault("drop_replies"), "HalTimeout", GAP))},
-         link={"exchange_timeout_s": 0.02}),
+         link={"exchange_timeout_s": 0.05}),
     Kind("corrupt", "damaged reply (corrupt frame)", f"`max_miss_gap_s` ({SAFETY.max_miss_gap_s:g} s): misses in a row",
          on_boards(On(link_fault("corrupt_replies", ALL), "HalCorruptFrame", GAP), NO_FRAMES)),
     Kind("gap", "lost output frames (sequence gap)",
@@ -235,7 +235,7 @@ KINDS = (
          at_rest="the board's watchdog runs only while it drives", at_rest_checked=False,
          link={"watchdog_s": 0.3}),
     Kind("overruns", "overruns (every cycle 1.5 periods long)",
-         f"`max_consecutive_overruns`; latched after the last one's cycle",
+         "`max_consecutive_overruns` in a row; latched at the end of the last one, the output made safe there",
          everywhere(On(slow_cycles, "consecutive overruns (budget", SAFETY.max_consecutive_overruns)),
          clocked=True),
     Kind("late", f"late wake (the host stalled {STALL_S * 1e3:g} ms)",
@@ -316,7 +316,8 @@ def check_no_fault(t: Target, kind: Kind, on: On) -> None:
         assert loop.supervisor.late_wakes > late_wakes
 
 
-def check_fault(t: Target, kind: Kind, on: On, state: str) -> None:
+def check_fault(t: Target, kind: Kind, on: On, state: str) -> int:
+    """The cycles it took to latch."""
     loop, safe_volts = t.loop, t.system.hal.info.safe_volts
     drain(loop)
     transitions: list[tuple[State, str, int, int]] = []
@@ -331,7 +332,8 @@ def check_fault(t: Target, kind: Kind, on: On, state: str) -> None:
     assert sup.state is State.FAULT, f"not detected within {on.within} cycles: {sup.state.name}"
     fault_state, reason, fault_cycle, cycles_at = transitions[0]
     assert fault_state is State.FAULT and reason == sup.fault_reason and on.reason in reason, reason
-    assert 1 <= cycles_at - cycles_before <= on.within
+    detected_in = cycles_at - cycles_before
+    assert 1 <= detected_in <= on.within
     wait_until(t.output_is_safe, 3.0, "the rig's output is safe")
 
     # The loop goes on, the fault still present: every row from the detecting cycle on is FAULT, safe.
@@ -359,13 +361,14 @@ def check_fault(t: Target, kind: Kind, on: On, state: str) -> None:
     if kind.lost:
         assert not reply.ok and "the device is disconnected" in reply.detail
         assert sup.state is State.FAULT and status_snapshot(t.system, None, NOT_RECORDED, 1)["fault"] == reason
-        return
+        return detected_in
     assert reply.ok and sup.state is State.IDLE and transitions[-1][:2] == (State.IDLE, "")
     loop.inbox.put(Arm())
     loop.inbox.put(Start())
     run_cycles(loop, AFTER_CYCLES)
     assert sup.state is State.RUNNING, sup.fault_reason
     assert status_snapshot(t.system, None, NOT_RECORDED, 1)["fault"] == ""
+    return detected_in
 
 
 # -- the matrix ---------------------------------------------------------------------------------
@@ -379,15 +382,15 @@ fault begins after {RUN_IN_CYCLES} cycles in the state (RUNNING: just after the 
 reference's first step, driving at 1 V or more; in flight: a gain set and a reference change
 queued in the cycle the fault begins).
 
-- **✓**: latched within the row's cycles (counted from the first cycle with the fault); from the
+- **✓ n**: latched in n cycles, within the row's (counted from the first cycle with the fault); from the
   detecting cycle on, every row of the telemetry ring says FAULT with the output at its safe 0 V
   ({AFTER_CYCLES} cycles on, the fault still present), and the rig's own output is safe (a board's,
   behind its link); the reason holds the row's words in the status snapshot (`fault`), in the
   loop's one fault event (`LoopEvent`, the log line) and in the state-change message the bus
   publishes; then, the fault cleared, `reset` does what the last column says.
-- **no fault (checked)**: the kind is no fault in that state by design, and the cell checks that it
-  stays none.
-- **n/a**: the backend cannot have the kind, or the state cannot show it, and why."""
+- **no fault (checked)**: the kind is no fault at rest by design (the row says why), and the cell
+  checks that it stays none for twice the row's cycles (20 at least).
+- **n/a**: the backend cannot have the kind (the row says why), or the state cannot show it."""
 
 
 def cell_cases() -> list:
@@ -410,11 +413,11 @@ def head(kind: Kind, backend: str) -> RowHead:
         return RowHead(kind.name, backend, "-", on, "-")
     reset = ("refused: `the device is disconnected`; restart the daemon" if kind.lost
              else "IDLE; arm and start run again")
-    return RowHead(kind.name, backend, f"{on.within}: {kind.budget}", f"`{on.reason}`", reset)
+    at_rest = f"; at rest no fault: {kind.at_rest}" if kind.at_rest else ""
+    return RowHead(kind.name, backend, f"{on.within}: {kind.budget}{at_rest}", f"`{on.reason}`", reset)
 
 
-@pytest.fixture(scope="module")
-def matrix() -> Matrix:
+def defined_matrix() -> Matrix:
     """The table, with the cells that the definitions decide already filled."""
     found = Matrix(STATES, [head(kind, backend) for kind in KINDS for backend in BACKENDS])
     for kind in KINDS:
@@ -423,8 +426,13 @@ def matrix() -> Matrix:
                 if isinstance(on, str):
                     found.record(kind.name, backend, state, "n/a")
                 elif state in AT_REST and kind.at_rest and not kind.at_rest_checked:
-                    found.record(kind.name, backend, state, f"n/a: {kind.at_rest}")
+                    found.record(kind.name, backend, state, "n/a")
     return found
+
+
+@pytest.fixture(scope="module")
+def matrix() -> Matrix:
+    return defined_matrix()
 
 
 @pytest.mark.parametrize("kind, backend, state", cell_cases())
@@ -435,10 +443,9 @@ def test_cell(matrix: Matrix, kind: Kind, backend: str, state: str) -> None:
         enter(t, state)
         if state in AT_REST and kind.at_rest:
             check_no_fault(t, kind, on)
-            text = f"no fault (checked): {kind.at_rest}"
+            text = "no fault (checked)"
         else:
-            check_fault(t, kind, on, state)
-            text = "✓"
+            text = f"✓ {check_fault(t, kind, on, state)}"
     matrix.record(kind.name, backend, state, text)
 
 
