@@ -92,6 +92,17 @@ class EmulatedDaq:
         self.rig.open()
         self._rig_reads = 0
         self._counter_mask = (1 << config.encoder_bits) - 1
+        self.power_up()
+        self.reads = 0
+        self.commands = 0
+        self.safes = 0
+        self.watchdog_trips = 0
+        self.rejected_frames = 0
+
+    def power_up(self) -> None:
+        """The board's state at power-up (and after a power loss): unconfigured until a HELLO,
+        its output safe; the rig it is wired to stays where it is."""
+        self.rig.safe()
         self.configured = False
         self.watchdog_ms = 0
         self.last_output_seq = 0
@@ -99,11 +110,6 @@ class EmulatedDaq:
         self._watchdog_deadline_s = math.inf
         self.tripped = False  # a watchdog trip holds the output safe until SAFE or HELLO
         self._latched = 0  # status bits reported once, in the next sample
-        self.reads = 0
-        self.commands = 0
-        self.safes = 0
-        self.watchdog_trips = 0
-        self.rejected_frames = 0
 
     def _elapsed_s(self) -> float:
         return self._clock_s() - self._started_s

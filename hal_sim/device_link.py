@@ -115,6 +115,8 @@ class DeviceLink(abc.ABC):
                 if self.faults.disconnected and not self._left:
                     self._left = True
                     self._leave()
+                if self.faults.take_power_loss():
+                    self.daq.power_up()
                 wait_s = min(self.daq.poll_watchdog(), self._send_due(), MAX_WAIT_S)
                 if self._left:
                     self._stop.wait(wait_s)

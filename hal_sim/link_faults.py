@@ -25,6 +25,7 @@ class LinkFaults:
             self._drop_commands = 0
             self.reply_delay_s = 0.0
             self.disconnected = False
+            self._power_losses = 0
             self._bus_events: list[str] = []
 
     # -- switching faults on (any thread) ----------------------------------------------------
@@ -52,6 +53,11 @@ class LinkFaults:
         """The device leaves: the serial port hangs up, the CAN node leaves the bus."""
         self.disconnected = True
 
+    def lose_power(self) -> None:
+        """The board loses power for a moment and starts afresh: unconfigured, its output safe."""
+        with self._lock:
+            self._power_losses += 1
+
     def bus_error(self) -> None:
         """CAN only: the host's controller reports an error frame (a protocol violation)."""
         with self._lock:
@@ -72,6 +78,9 @@ class LinkFaults:
 
     def take_drop_command(self) -> bool:
         return self._consume("_drop_commands")
+
+    def take_power_loss(self) -> bool:
+        return self._consume("_power_losses")
 
     def take_bus_events(self) -> list[str]:
         with self._lock:

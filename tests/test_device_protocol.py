@@ -184,6 +184,21 @@ def test_an_encoder_fault_and_a_stopped_clock_of_the_rig_reach_the_sample():
         assert reply.status & DEV_ENCODER_FAULT and reply.t_us == first.t_us
 
 
+def test_a_board_that_lost_power_is_unconfigured_with_its_output_safe_until_a_hello():
+    daq = board()
+    hello(daq)
+    daq.handle(Command(1, drive_code(daq)))
+    assert not daq.output_is_safe
+    daq.power_up()
+    daq.handle(Command(2, drive_code(daq)))  # ignored: no handshake since power-up
+    reply = sample(daq, 1)
+    assert reply.status == DEV_NOT_CONFIGURED | DEV_OUTPUT_SAFE and reply.command_seq == 0
+    assert daq.output_is_safe and daq.applied_volts == 0.0
+    hello(daq)
+    daq.handle(Command(1, drive_code(daq)))
+    assert sample(daq, 1).command_seq == 1 and not daq.output_is_safe
+
+
 # -- (4) an over-long serial frame sets RX_ERROR ------------------------------------------------
 
 

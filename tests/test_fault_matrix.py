@@ -69,7 +69,7 @@ class Target:
 
     def output_is_safe(self) -> bool:
         """The output as the rig's motor sees it (the board's, behind its link)."""
-        return self.device.daq.output_is_safe if self.device else self.system.hal.output_is_safe  # type: ignore[attr-defined]
+        return self.device.daq.output_is_safe if self.device else self.system.hal.output_is_safe
 
     def clear(self) -> None:
         self.rig.clear()
@@ -83,7 +83,7 @@ def target(backend: str, link: Mapping[str, object]) -> Iterator[Target]:
     if backend == "sim":
         system = sim_system(running=False)
         try:
-            yield Target(system, system.hal.faults)  # type: ignore[attr-defined]
+            yield Target(system, system.hal.faults)
         finally:
             system.hal.close()
         return
@@ -107,7 +107,7 @@ def rig_fault(method: str, *args: object) -> Inject:
 
 
 def link_fault(method: str, *args: object) -> Inject:
-    return lambda t: getattr(t.device.faults, method)(*args)  # type: ignore[union-attr]
+    return lambda t: getattr(t.device.faults, method)(*args)
 
 
 def close_the_sim(t: Target) -> None:
@@ -115,13 +115,18 @@ def close_the_sim(t: Target) -> None:
 
 
 def leave(t: Target) -> None:
-    t.device.faults.disconnect()  # type: ignore[union-attr]
-    wait_until(lambda: t.device.left, 2.0, "the board has left its link")  # type: ignore[union-attr]
+    t.device.faults.disconnect()
+    wait_until(lambda: t.device.left, 2.0, "the board has left its link")
+
+
+def lose_power(t: Target) -> None:
+    t.device.faults.lose_power()
+    wait_until(lambda: not t.device.daq.configured, 2.0, "the board has lost its handshake")
 
 
 def fall_silent(t: Target) -> None:
     """The host sends nothing (no cycle runs) until the board's watchdog trips."""
-    wait_until(lambda: t.device.daq.watchdog_trips == 1, 5.0, "the board's watchdog tripped")  # type: ignore[union-attr]
+    wait_until(lambda: t.device.daq.watchdog_trips == 1, 5.0, "the board's watchdog tripped")
 
 
 def slow_cycles(t: Target) -> None:
@@ -129,10 +134,10 @@ def slow_cycles(t: Target) -> None:
     read, clock, period_ns = t.system.hal.read, t.system.clock, t.loop.period_ns
 
     def slow(cycle_t_s: float):
-        clock.advance(period_ns * 3 // 2)  # type: ignore[union-attr]
+        clock.advance(period_ns * 3 // 2)
         return read(cycle_t_s)
 
-    t.system.hal.read = slow  # type: ignore[method-assign]
+    t.system.hal.read = slow
 
 
 def stall_once(t: Target) -> None:
@@ -143,10 +148,10 @@ def stall_once(t: Target) -> None:
     def stalling(cycle_t_s: float):
         if not stalled:
             stalled.append(True)
-            clock.advance(round(STALL_S * 1e9))  # type: ignore[union-attr]
+            clock.advance(round(STALL_S * 1e9))
         return read(cycle_t_s)
 
-    t.system.hal.read = stalling  # type: ignore[method-assign]
+    t.system.hal.read = stalling
 
 
 @dataclass(frozen=True)
@@ -176,11 +181,14 @@ def everywhere(on: On) -> dict[str, On | str]:
     return dict.fromkeys(BACKENDS, on)
 
 
-def on_boards(on: On, sim: str) -> dict[str, On | str]:
+def on_boards(on: On, sim: On | str) -> dict[str, On | str]:
+    """`on` on both boards; on the simulated rig, `sim` (or why it cannot have the kind)."""
     return {"sim": sim, "serial": on, "can": on}
 
 
 NO_FRAMES = "n/a: the simulated rig is read in process, no frames"
+NO_BOARD = "n/a: the simulated rig is in the host's process, no board"
+MISSES_IN_A_ROW = f"`max_miss_gap_s` ({SAFETY.max_miss_gap_s:g} s): misses in a row"
 NO_BUS = "n/a: no CAN controller on this link"
 
 KINDS = (
@@ -196,33 +204,35 @@ KINDS = (
          everywhere(On(rig_fault("encoder_signal_lost"), "the device reports an encoder fault", 1))),
     Kind("accel-nan", "tip acceleration NaN",
          "the finiteness check, every sample; a board codes what it cannot measure as the end of its range",
-         {"sim": On(rig_fault("accel_non_finite"), "tip acceleration not finite", 1),
-          **dict.fromkeys(("serial", "can"), On(rig_fault("accel_non_finite"), "accelerometer saturated", 1))}),
+         on_boards(On(rig_fault("accel_non_finite"), "accelerometer saturated", 1),
+                   On(rig_fault("accel_non_finite"), "tip acceleration not finite", 1))),
     Kind("accel-saturated", "accelerometer saturated", "the range check, every sample",
          everywhere(On(rig_fault("accel_saturated"), "accelerometer saturated", 1))),
     Kind("stale", "stale sample (its time stands)",
          "`stale_cycles`; a hub in motion at once (no time for any motion)",
          everywhere(On(rig_fault("stale_samples"), "not advancing", SAFETY.stale_cycles))),
     Kind("dac", "DAC failure", "the write that fails; a board reports it in the next sample",
-         {"sim": On(rig_fault("dac_write_failure"), "HalWriteError: sim: DAC write failed", 1),
-          **dict.fromkeys(("serial", "can"), On(rig_fault("dac_write_failure"), "the device reports a DAC fault", 2))},
+         on_boards(On(rig_fault("dac_write_failure"), "the device reports a DAC fault", 2),
+                   On(rig_fault("dac_write_failure"), "HalWriteError: sim: DAC write failed", 1)),
          at_rest="nothing is written while the output is held safe"),
     Kind("timeout", "no reply (read timeout)",
-         f"`max_miss_gap_s` ({SAFETY.max_miss_gap_s:g} s): misses in a row; a board's deadline 50 ms here",
-         {"sim": On(rig_fault("read_timeout"), "HalTimeout", GAP),
-          **dict.fromkeys(("serial", "can"), On(link_fault("drop_replies"), "HalTimeout", GAP))},
+         f"{MISSES_IN_A_ROW}; a board's deadline 50 ms here",
+         on_boards(On(link_fault("drop_replies"), "HalTimeout", GAP),
+                   On(rig_fault("read_timeout"), "HalTimeout", GAP)),
          link={"exchange_timeout_s": 0.05}),
-    Kind("corrupt", "damaged reply (corrupt frame)", f"`max_miss_gap_s` ({SAFETY.max_miss_gap_s:g} s): misses in a row",
+    Kind("corrupt", "damaged reply (corrupt frame)", MISSES_IN_A_ROW,
          on_boards(On(link_fault("corrupt_replies", ALL), "HalCorruptFrame", GAP), NO_FRAMES)),
     Kind("gap", "lost output frames (sequence gap)",
          f"{GAP} misses in a row, or more than {SAFETY.max_miss_fraction:.0%} of a {SAFETY.miss_window_s:g} s window",
          on_boards(On(link_fault("drop_commands", ALL), "SequenceGap", WINDOW), NO_FRAMES)),
     Kind("disconnect", "device disconnected", "at once: the next exchange",
-         {"sim": On(close_the_sim, "HalDisconnected", 1),
-          **dict.fromkeys(("serial", "can"), On(leave, "HalDisconnected", 1))},
+         on_boards(On(leave, "HalDisconnected", 1),
+                   On(close_the_sim, "HalDisconnected", 1)),
          lost=True),
+    Kind("power", "board reset (its power lost for a moment)", "at once: the next sample says it has had no handshake",
+         on_boards(On(lose_power, "it was reset", 1), NO_BOARD), lost=True),
     Kind("bus-error", "CAN bus error (an error frame every cycle)",
-         f"`max_miss_gap_s` ({SAFETY.max_miss_gap_s:g} s): misses in a row",
+         MISSES_IN_A_ROW,
          {"sim": NO_BUS, "serial": NO_BUS, "can": On(link_fault("bus_error"), "BusError", GAP)},
          every_cycle=True),
     Kind("bus-off", "CAN bus-off", "at once: the next exchange",
