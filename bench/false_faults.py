@@ -213,7 +213,7 @@ def true_faults(burner_count: int) -> None:
         result = run_daemon(tmp / "jump.toml", 12.0, 0, 0)
         (cycle, reason), = result.faults()[:1] or [(None, "no fault")]
         print(f"  encoder jump of 0.5 rad at t = 10 s, 1 kHz: fault at cycle {cycle} (the jump's cycle is 10000): {reason}")
-        # A stuck encoder: stuck_cycles after the output reaches stuck_min_volts.
+        # A stuck encoder: stuck_s after the output reaches stuck_min_volts.
         stuck = '[[sim.faults]]\nkind = "encoder-stuck"\nat_s = 10.0\n'
         (tmp / "stuck.toml").write_text(daemon_toml("sim", tmp, None, stuck, "stuck"))
         record = tmp / "stuck.csv"

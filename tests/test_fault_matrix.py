@@ -46,6 +46,7 @@ AFTER_CYCLES = 10  # cycles checked after the detection, the fault still present
 STALL_S = 0.25  # a host stalled beyond `max_late_s`
 #: The drivers' deadlines: far above this machine's stalls, so that only the injected faults fault.
 LINK = {"exchange_timeout_s": 0.5, "watchdog_s": 1.0}
+SHORT_WATCHDOG_S = 0.3  # for the rows that wait for a board's watchdog
 BACKENDS = ("sim", "serial", "can")
 AT_REST = ("IDLE", "ARMED")
 IN_FLIGHT = "RUNNING, gains and reference in flight"
@@ -228,7 +229,7 @@ KINDS = (
     Kind("disconnect", "device disconnected", "at once: the next exchange",
          on_boards(On(leave, "HalDisconnected", 1),
                    On(close_the_sim, "HalDisconnected", 1)),
-         lost=True),
+         lost=True, link={"watchdog_s": SHORT_WATCHDOG_S}),  # which makes a board's output safe then
     Kind("power", "board reset (its power lost for a moment)", "at once: the next sample says it has had no handshake",
          on_boards(On(lose_power, "it was reset", 1), NO_BOARD), lost=True),
     Kind("bus-error", "CAN bus error (an error frame every cycle)",
@@ -238,12 +239,12 @@ KINDS = (
     Kind("bus-off", "CAN bus-off", "at once: the next exchange",
          {"sim": NO_BUS, "serial": NO_BUS, "can": On(link_fault("bus_off"), "BusOff", 1)},
          lost=True),
-    Kind("watchdog", "device watchdog (the host silent past `watchdog_s`, 0.3 s here)",
+    Kind("watchdog", f"device watchdog (the host silent past `watchdog_s`, {SHORT_WATCHDOG_S:g} s here)",
          "at once: the first sample after the trip",
          on_boards(On(fall_silent, "WatchdogTripped", 1),
                    "n/a: the simulated rig has no watchdog; a host that stalls is the late wake's check"),
          at_rest="the board's watchdog runs only while it drives", at_rest_checked=False,
-         link={"watchdog_s": 0.3}),
+         link={"watchdog_s": SHORT_WATCHDOG_S}),
     Kind("overruns", "overruns (every cycle 1.5 periods long)",
          "`max_consecutive_overruns` in a row; latched at the end of the last one, the output made safe there",
          everywhere(On(slow_cycles, "consecutive overruns (budget", SAFETY.max_consecutive_overruns)),
