@@ -10,6 +10,7 @@ import re
 import numpy as np
 import pytest
 
+from hal_sim.faults import FAULT_KINDS, FaultInjector, ScheduledFault
 from rig import run_cycles, sim_system
 from ufmd.config import LoopConfig
 from ufmd.hal import HalDisconnected
@@ -247,6 +248,21 @@ def test_faults_scheduled_in_the_configuration_happen_on_the_rigs_clock():
     assert loop.supervisor.misses == 3  # 30 ms without a sample at 100 Hz: counted, no fault
     assert "hub angle jumped +0.5" in loop.supervisor.fault_reason
     assert abs(loop.timebase.now_s - 4.0) < 0.011
+
+
+@pytest.mark.parametrize("kind", [kind for kind in FAULT_KINDS if kind != "encoder-jump"])
+def test_every_scheduled_kind_but_a_jump_switches_on_and_off_again(kind):
+    faults = FaultInjector()
+    fault = ScheduledFault(kind, at_s=1.0, duration_s=1.0)
+
+    def switches() -> tuple:
+        return tuple(getattr(faults, name) for name in FaultInjector.__slots__)
+
+    clear = switches()
+    faults.switch(fault, True)
+    assert switches() != clear
+    faults.switch(fault, False)
+    assert switches() == clear
 
 
 @pytest.mark.parametrize("kind, extent", [
