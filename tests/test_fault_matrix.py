@@ -327,59 +327,81 @@ def check_no_fault(t: Target, kind: Kind, on: On) -> None:
         assert loop.supervisor.late_wakes > late_wakes
 
 
-def check_fault(t: Target, kind: Kind, on: On, state: str) -> int:
-    """The cycles it took to latch."""
-    loop, safe_volts = t.loop, t.system.hal.info.safe_volts
-    drain(loop)
-    transitions: list[tuple[State, str, int, int]] = []
-    loop.on_transition = lambda s, reason, cycle: transitions.append((s, reason, cycle, loop.stats.cycles))
+@dataclass(frozen=True)
+class Latched:
+    """A fault as it latched: its reason, the first cycle it holds for, and the cycles it took."""
+
+    reason: str
+    cycle: int
+    detected_in: int
+
+
+def latch(t: Target, kind: Kind, on: On, state: str, transitions: list) -> Latched:
+    """Inject the fault (with the state's commands in flight) and drive until it latches: within
+    its budget, with its reason, the rig's output safe at once."""
+    loop = t.loop
     replies = [loop.inbox.put(command) for command in in_flight(state)]
     cycles_before = loop.stats.cycles
     on.inject(t)
     drive(t, kind, on, on.within)
-
-    # Detected within its budget, with its reason, the output safe at once.
     sup = loop.supervisor
     assert sup.state is State.FAULT, f"not detected within {on.within} cycles: {sup.state.name}"
-    fault_state, reason, fault_cycle, cycles_at = transitions[0]
+    fault_state, reason, cycle, cycles_at = transitions[0]
     assert fault_state is State.FAULT and reason == sup.fault_reason and on.reason in reason, reason
-    detected_in = cycles_at - cycles_before
-    assert 1 <= detected_in <= on.within
+    assert 1 <= cycles_at - cycles_before <= on.within
     wait_until(t.output_is_safe, 3.0, "the rig's output is safe")
+    assert all(reply.wait(0) for reply in replies)  # the commands in flight were answered
+    return Latched(reason, cycle, cycles_at - cycles_before)
 
-    # The loop goes on, the fault still present: every row from the detecting cycle on is FAULT, safe.
+
+def check_safe_and_reported(t: Target, kind: Kind, on: On, latched: Latched, transitions: list) -> None:
+    """The loop goes on, the fault still present: every row from the detecting cycle on is FAULT
+    with the output safe; the reason is in the status, in the log (the loop's one fault event)
+    and in the state message the bus publishes."""
+    loop, safe_volts = t.loop, t.system.hal.info.safe_volts
     for _ in range(AFTER_CYCLES):
         if kind.every_cycle:
             on.inject(t)
         loop.cycle()
-    rows = rows_from(loop, fault_cycle)
+    rows = rows_from(loop, latched.cycle)
     assert len(rows["state"]) >= AFTER_CYCLES
     assert set(rows["state"]) == {State.FAULT} and set(rows["u_volts"]) == {safe_volts}
     assert t.output_is_safe()
-    assert all(reply.wait(0) for reply in replies)  # the commands in flight were answered
-
-    # The reason in the status, in the log (the loop's one fault event) and in the bus's state message.
     snapshot = status_snapshot(t.system, None, NOT_RECORDED, 1)
-    assert (snapshot["state"], snapshot["fault"], snapshot["output_volts"]) == ("FAULT", reason, safe_volts)
+    assert (snapshot["state"], snapshot["fault"], snapshot["output_volts"]) == ("FAULT", latched.reason, safe_volts)
     assert snapshot["hal_lost"] is kind.lost
-    assert [(e.cycle, e.text) for e in drain(loop) if e.kind == "fault"] == [(fault_cycle, reason)]
-    assert [(s, r) for s, r, _, _ in transitions] == [(State.FAULT, reason)]
+    assert [(e.cycle, e.text) for e in drain(loop) if e.kind == "fault"] == [(latched.cycle, latched.reason)]
+    assert [(s, r) for s, r, _, _ in transitions] == [(State.FAULT, latched.reason)]
 
-    # Reset, the fault gone: back to IDLE, from which arm and start run again; refused for a lost device.
+
+def check_reset(t: Target, kind: Kind, latched: Latched, transitions: list) -> None:
+    """Reset, the fault gone: IDLE, from which arm and start run again; refused for a lost device."""
+    loop, sup = t.loop, t.loop.supervisor
     t.clear()
     reply = loop.inbox.put(Reset())
     loop.cycle()
     if kind.lost:
         assert not reply.ok and "the device is disconnected" in reply.detail
-        assert sup.state is State.FAULT and status_snapshot(t.system, None, NOT_RECORDED, 1)["fault"] == reason
-        return detected_in
+        assert sup.state is State.FAULT and status_snapshot(t.system, None, NOT_RECORDED, 1)["fault"] == latched.reason
+        return
     assert reply.ok and sup.state is State.IDLE and transitions[-1][:2] == (State.IDLE, "")
     loop.inbox.put(Arm())
     loop.inbox.put(Start())
     run_cycles(loop, AFTER_CYCLES)
     assert sup.state is State.RUNNING, sup.fault_reason
     assert status_snapshot(t.system, None, NOT_RECORDED, 1)["fault"] == ""
-    return detected_in
+
+
+def check_fault(t: Target, kind: Kind, on: On, state: str) -> int:
+    """The whole cell of a fault; the cycles it took to latch."""
+    loop = t.loop
+    drain(loop)
+    transitions: list[tuple[State, str, int, int]] = []  # (state, reason, from cycle, cycles run by then)
+    loop.on_transition = lambda s, reason, cycle: transitions.append((s, reason, cycle, loop.stats.cycles))
+    latched = latch(t, kind, on, state, transitions)
+    check_safe_and_reported(t, kind, on, latched, transitions)
+    check_reset(t, kind, latched, transitions)
+    return latched.detected_in
 
 
 # -- the matrix ---------------------------------------------------------------------------------
@@ -404,14 +426,17 @@ queued in the cycle the fault begins).
 - **n/a**: the backend cannot have the kind (the row says why), or the state cannot show it."""
 
 
+def decided(kind: Kind, backend: str, state: str) -> bool:
+    """Whether the definitions alone decide the cell (n/a): no test runs it."""
+    return isinstance(kind.on[backend], str) or (state in AT_REST and bool(kind.at_rest) and not kind.at_rest_checked)
+
+
 def cell_cases() -> list:
     cases = []
     for kind in KINDS:
-        for backend, on in kind.on.items():
-            if isinstance(on, str):
-                continue
+        for backend in BACKENDS:
             for state in STATES:
-                if state in AT_REST and kind.at_rest and not kind.at_rest_checked:
+                if decided(kind, backend, state):
                     continue
                 cases.append(pytest.param(kind, backend, state, id=f"{backend}-{kind.id}-{state.split(',')[0]}"
                                           + ("-in-flight" if state == IN_FLIGHT else "")))
@@ -432,11 +457,9 @@ def defined_matrix() -> Matrix:
     """The table, with the cells that the definitions decide already filled."""
     found = Matrix(STATES, [head(kind, backend) for kind in KINDS for backend in BACKENDS])
     for kind in KINDS:
-        for backend, on in kind.on.items():
+        for backend in BACKENDS:
             for state in STATES:
-                if isinstance(on, str):
-                    found.record(kind.name, backend, state, "n/a")
-                elif state in AT_REST and kind.at_rest and not kind.at_rest_checked:
+                if decided(kind, backend, state):
                     found.record(kind.name, backend, state, "n/a")
     return found
 
