@@ -224,7 +224,8 @@ KINDS = (
     Kind("corrupt", "damaged reply (corrupt frame)", MISSES_IN_A_ROW,
          on_boards(On(link_fault("corrupt_replies", ALL), "HalCorruptFrame", GAP), NO_FRAMES)),
     Kind("gap", "lost output frames (sequence gap)",
-         f"{GAP} misses in a row, or more than {SAFETY.max_miss_fraction:.0%} of a {SAFETY.miss_window_s:g} s window",
+         f"{GAP} misses in a row, or more than {SAFETY.max_miss_fraction:.0%} of a {SAFETY.miss_window_s:g} s window; "
+         "the SAFE frames are lost too: the board's watchdog makes its output safe",
          on_boards(On(link_fault("drop_commands", ALL), "SequenceGap", WINDOW), NO_FRAMES)),
     Kind("disconnect", "device disconnected",
          f"at once: the next exchange (a board's watchdog, {SHORT_WATCHDOG_S:g} s here, makes its output safe)",
