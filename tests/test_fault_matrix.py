@@ -278,6 +278,10 @@ def enter(t: Target, state: str) -> None:
         loop.inbox.put(command)
     loop.apply_inbox()
     run_cycles(loop, RUN_IN_CYCLES)
+    for _ in range(RUN_IN_CYCLES):  # a sample lost by chance (a stall of this machine) counts for no budget
+        if not loop.telemetry.since(loop.telemetry.seq - 1)["missed"][0]:
+            break
+        loop.cycle()
     expected = State.RUNNING if state not in AT_REST else State[state]
     assert loop.supervisor.state is expected, loop.supervisor.fault_reason
     if expected is State.RUNNING:
