@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Literal
 
 from hal_sim.simhal import SimHal, SimRigConfig
-from ufmd.hal import STATUS_ACCEL_SATURATED, STATUS_ENCODER_FAULT
+from ufmd.hal import STATUS_ACCEL_SATURATED, STATUS_ENCODER_FAULT, HalTimeout
 from ufmd.protocol.facts import (
     ACCEL_CODE_MAX,
     ACCEL_CODE_MIN,
@@ -161,14 +161,19 @@ class EmulatedDaq:
         counts = self._counts(self.rig.hub_angle_rad)
         return HelloReply(PROTOCOL_VERSION, self.watchdog_ms, self.facts, counts, self._time_us(self._elapsed_s()))
 
-    def _sample(self, seq: int) -> SampleReply:
+    def _sample(self, seq: int) -> SampleReply | None:
         """OUTPUT_SAFE says the output was forced safe (power-up, HELLO, SAFE, the watchdog, a
-        rejected COMMAND), not that it is at the safe code: a COMMAND of that code clears it."""
+        rejected COMMAND), not that it is at the safe code: a COMMAND of that code clears it.
+        None (no reply) while the rig's injected read timeout lasts."""
         self.reads += 1
         if not self.configured:
             return SampleReply(seq, 0, DEV_NOT_CONFIGURED | DEV_OUTPUT_SAFE, 0, 0, 0)
-        sample = self.rig.read(self._rig_time_s())
+        rig_time_s = self._rig_time_s()
         self._rig_reads += 1
+        try:
+            sample = self.rig.read(rig_time_s)
+        except HalTimeout:  # it used to end the board's thread
+            return None
         status = self._latched | (DEV_WATCHDOG_TRIPPED if self.tripped else 0)
         self._latched = 0
         if self.rig.output_is_safe:

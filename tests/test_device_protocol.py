@@ -173,6 +173,16 @@ def test_a_dac_that_fails_is_reported_as_dac_fault_and_the_board_answers_on():
     assert sample(daq, 3).command_seq == 3 and not daq.output_is_safe
 
 
+def test_the_rigs_read_timeout_is_a_read_the_board_does_not_answer():
+    daq = board()
+    hello(daq)
+    first = sample(daq, 1)
+    daq.rig.faults.read_timeout()
+    assert daq.handle(ReadRequest(2)) is None
+    daq.rig.faults.clear()
+    assert sample(daq, 3).t_us == first.t_us + 2 * round(daq.config.period_s * 1e6)  # the rig ran on meanwhile
+
+
 def test_an_encoder_fault_and_a_stopped_clock_of_the_rig_reach_the_sample():
     daq = board()
     hello(daq)
