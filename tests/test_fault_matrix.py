@@ -72,6 +72,13 @@ class Target:
         """The output as the rig's motor sees it (the board's, behind its link)."""
         return self.device.daq.output_is_safe if self.device else self.system.hal.output_is_safe
 
+    def settle(self) -> None:
+        """Wait until a board has applied the host's last output frame, so that a fault injected
+        now begins with the next cycle, not with a frame still on its way."""
+        if self.device is not None:
+            wait_until(lambda: self.device.daq.last_output_seq == self.system.hal._output_seq, 2.0,
+                       "the board has applied the last output frame")
+
     def clear(self) -> None:
         self.rig.clear()
         vars(self.system.hal).pop("read", None)  # a slowed read (overruns, a stall)
@@ -324,6 +331,7 @@ def rows_from(loop: ControlLoop, cycle: int) -> dict:
 def check_no_fault(t: Target, kind: Kind, on: On) -> None:
     loop = t.loop
     state, late_wakes = loop.supervisor.state, loop.supervisor.late_wakes
+    t.settle()
     on.inject(t)
     drive(t, kind, on, max(2 * on.within, 20))
     assert loop.supervisor.state is state, loop.supervisor.fault_reason
@@ -347,6 +355,7 @@ def latch(t: Target, kind: Kind, on: On, state: str, transitions: list) -> Latch
     loop = t.loop
     replies = [loop.inbox.put(command) for command in in_flight(state)]
     cycles_before = loop.stats.cycles
+    t.settle()
     on.inject(t)
     drive(t, kind, on, on.within)
     sup = loop.supervisor
