@@ -17,11 +17,13 @@ from dataclasses import dataclass, field
 from typing import Callable, Literal
 
 from hal_sim.simhal import SimHal, SimRigConfig
-from ufmd.hal import STATUS_ACCEL_SATURATED
+from ufmd.hal import STATUS_ACCEL_SATURATED, STATUS_ENCODER_FAULT, HalTimeout
 from ufmd.protocol.facts import (
     ACCEL_CODE_MAX,
     ACCEL_CODE_MIN,
     DEV_ACCEL_SATURATED,
+    DEV_DAC_FAULT,
+    DEV_ENCODER_FAULT,
     DEV_NOT_CONFIGURED,
     DEV_OUTPUT_SAFE,
     DEV_RX_ERROR,
@@ -90,6 +92,17 @@ class EmulatedDaq:
         self.rig.open()
         self._rig_reads = 0
         self._counter_mask = (1 << config.encoder_bits) - 1
+        self.power_up()
+        self.reads = 0
+        self.commands = 0
+        self.safes = 0
+        self.watchdog_trips = 0
+        self.rejected_frames = 0
+
+    def power_up(self) -> None:
+        """The board's state at power-up (and after a power loss): unconfigured until a HELLO,
+        its output safe; the rig it is wired to stays where it is."""
+        self.rig.safe()
         self.configured = False
         self.watchdog_ms = 0
         self.last_output_seq = 0
@@ -97,11 +110,6 @@ class EmulatedDaq:
         self._watchdog_deadline_s = math.inf
         self.tripped = False  # a watchdog trip holds the output safe until SAFE or HELLO
         self._latched = 0  # status bits reported once, in the next sample
-        self.reads = 0
-        self.commands = 0
-        self.safes = 0
-        self.watchdog_trips = 0
-        self.rejected_frames = 0
 
     def _elapsed_s(self) -> float:
         return self._clock_s() - self._started_s
@@ -153,14 +161,19 @@ class EmulatedDaq:
         counts = self._counts(self.rig.hub_angle_rad)
         return HelloReply(PROTOCOL_VERSION, self.watchdog_ms, self.facts, counts, self._time_us(self._elapsed_s()))
 
-    def _sample(self, seq: int) -> SampleReply:
+    def _sample(self, seq: int) -> SampleReply | None:
         """OUTPUT_SAFE says the output was forced safe (power-up, HELLO, SAFE, the watchdog, a
-        rejected COMMAND), not that it is at the safe code: a COMMAND of that code clears it."""
+        rejected COMMAND), not that it is at the safe code: a COMMAND of that code clears it.
+        None (no reply) while the rig's injected read timeout lasts."""
         self.reads += 1
         if not self.configured:
             return SampleReply(seq, 0, DEV_NOT_CONFIGURED | DEV_OUTPUT_SAFE, 0, 0, 0)
-        sample = self.rig.read(self._rig_time_s())
+        rig_time_s = self._rig_time_s()
         self._rig_reads += 1
+        try:
+            sample = self.rig.read(rig_time_s)
+        except HalTimeout:  # it used to end the board's thread
+            return None
         status = self._latched | (DEV_WATCHDOG_TRIPPED if self.tripped else 0)
         self._latched = 0
         if self.rig.output_is_safe:
@@ -169,6 +182,8 @@ class EmulatedDaq:
         accel_code = self.scaling.accel_code(accel) if math.isfinite(accel) else ACCEL_CODE_MAX
         if sample.status & STATUS_ACCEL_SATURATED or accel_code in (ACCEL_CODE_MIN, ACCEL_CODE_MAX):
             status |= DEV_ACCEL_SATURATED
+        if sample.status & STATUS_ENCODER_FAULT:
+            status |= DEV_ENCODER_FAULT
         t_s = sample.t_s if self.config.clock == "lockstep" else self._elapsed_s()
         return SampleReply(
             seq, self.last_output_seq, status, self._counts(sample.hub_angle_rad), accel_code, self._time_us(t_s)
@@ -177,11 +192,16 @@ class EmulatedDaq:
     def _command(self, command: Command) -> None:
         """Drive the DAC, or ignore the frame (unconfigured, or a watchdog trip not yet cleared:
         a stale command of a host that stalled must not drive again), or reject it (a code
-        beyond the DAC's: RX_ERROR, output safe). Only an applied frame advances command_seq."""
+        beyond the DAC's: RX_ERROR, output safe), or fail to apply it (the rig's injected DAC
+        failure: DAC_FAULT, output safe). Only an applied frame advances command_seq."""
         if not self.configured or self.tripped:
             return
         if not 0 <= command.dac_code <= self.scaling.dac_max_code:
             self.reject_frame()
+            self._go_safe()
+            return
+        if self.rig.faults.dac_fails:  # the rig's write would raise: the board reports it instead
+            self._latched |= DEV_DAC_FAULT
             self._go_safe()
             return
         self.rig.write(self.scaling.dac_volts(command.dac_code))

@@ -26,8 +26,8 @@ from ufmd.checks import (
 
 # Round binary numbers, so that each edge is exact: 16 rad/s, two counts of 0.125 rad of slack.
 CONFIG = SafetyConfig(hub_angle_min_rad=-10.0, hub_angle_max_rad=10.0, max_hub_speed_rad_s=16.0,
-                      stuck_cycles=3, stuck_min_volts=1.0, stale_cycles=2)
-LIMITS = sample_limits(CONFIG, 0.125, (-50.0, 50.0))
+                      stuck_s=0.1875, stuck_min_volts=1.0, stale_cycles=2)
+LIMITS = sample_limits(CONFIG, 0.125, (-50.0, 50.0), 0.0625)  # stuck after 3 samples
 FRESH = (math.nan, math.nan, 0, 0)  # no sample yet
 
 
@@ -133,6 +133,15 @@ def test_a_stale_sample_is_its_time_not_advancing_for_stale_cycles(check):
 )
 def test_each_fault_has_its_words(fault, words):
     assert describe_fault(fault, LIMITS, 0.5, 1.0, 3, 2, 1.0625, math.nan, math.inf) == words
+
+
+def test_motion_while_the_samples_time_stands_is_called_a_stale_sample_not_a_jump():
+    """No time passed between the two samples, so any motion beyond the slack trips the jump
+    check: its words name the clock that stopped (an arm that moves keeps the stale check's
+    count from ever being reached)."""
+    assert describe_fault(FAULT_JUMP, LIMITS, 0.5, 1.0, 0, 1, 1.0, 0.875, 0.0) == (
+        "sample stale: time 1.0 s not advancing while the hub angle moved +0.3750 rad (beyond 0.25 rad of encoder slack)"
+    )
 
 
 def test_a_code_that_is_no_fault_has_no_words():

@@ -15,8 +15,7 @@ import contextlib
 import pytest
 
 from conditions import wait_until
-from e2e import daemon_config
-from hal_factories import can_device, serial_device
+from e2e import emulated_device
 from ufmd.daemon import build_system
 from hal_sim.link_faults import ALL
 from ufmd.safety import SafetyConfig, State
@@ -35,7 +34,7 @@ FAULTS = {  # name: (inject, what the latched fault's reason says, cycles to det
     # Every output frame lost: every other read reports the gap, so the window's share trips it.
     "dropped command": (lambda d: d.faults.drop_commands(ALL), "SequenceGap", WINDOW_BUDGET_ALTERNATE),
     "disconnection": (lambda d: d.faults.disconnect(), "HalDisconnected", 2),
-    "stuck encoder": (lambda d: d.daq.rig.faults.stuck_encoder(), "encoder stuck", SafetyConfig().stuck_cycles + 1),
+    "stuck encoder": (lambda d: d.daq.rig.faults.stuck_encoder(), "encoder stuck", round(SafetyConfig().stuck_s / 0.01) + 1),
 }
 CAN_FAULTS = {
     "bus error": (lambda d: d.faults.bus_error(), "BusError", BUDGET),
@@ -51,18 +50,10 @@ CASES = [("serial", name) for name in FAULTS] + [("can", name) for name in {**FA
 ONCE_CASES = [("serial", name) for name in ONCE] + [("can", name) for name in {**ONCE, **CAN_ONCE}]
 
 
-def _device_and_config(link: str):
-    if link == "serial":
-        device = serial_device()
-        return device, lambda d: daemon_config("serial", {"port": d.port, **LINK})
-    device = can_device()
-    return device, lambda d: daemon_config("can", {"interface": "virtual", "channel": d.channel, **LINK})
-
-
 @contextlib.contextmanager
 def driving(link: str):
     """The daemon's loop on the emulated device, armed, running and driving the motor hard."""
-    device_cm, config_for = _device_and_config(link)
+    device_cm, config_for = emulated_device(link, LINK)
     with device_cm as device:
         system = build_system(config_for(device), virtual_time=True)
         system.hal.open()
