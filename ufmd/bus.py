@@ -21,7 +21,7 @@ Keys, under the prefix (default `ufm/<rig_id>`):
     gains/set       queryable: a request to set them (a separate key, so that an access-control
                     list can let viewers read the gains and only operators set them)
     gains/reset     queryable: a request to go back to the configured gains (judged as a set)
-    cmd/<name>      queryable: arm, start, disarm, stop, reset, reference
+    cmd/<name>      queryable: arm, start, disarm, stop, reset, reference, record
     alive           liveliness token
 """
 
@@ -400,14 +400,14 @@ class Bus:
             if raw is not None:
                 message, fmt = messages.decode(raw, self.config.max_payload_bytes)
             arguments, requester = messages.parse_command_request(name, message)
-            request = messages.command_request(name, arguments)
+            request = messages.command_request(name, arguments, requester)
         except MessageError as exc:
             self.counters.commands_rejected += 1
             self._audit_and_reply({"key": key, "result": "rejected", "reason": str(exc), "requester": ""},
                                   query, key, messages.rejection(str(exc), state=self.status_snapshot["state"]), fmt)
             return
         pending = _Pending(query, key, fmt, time.monotonic(), audit={
-            "key": key, "arguments": request.get("reference", {}), "requester": requester})
+            "key": key, "arguments": request.get("reference") or request.get("record") or {}, "requester": requester})
         self._forward(pending, request)
 
     def _forward(self, pending: _Pending, request: dict[str, Any]) -> None:
@@ -463,6 +463,8 @@ class Bus:
             self.counters.gains_accepted += 1
         else:
             body = messages.command_reply(ok, reply["detail"], reply["cycle"], reply["state"])
+            if "run" in reply:  # a recording's: the run it started or finished
+                body["run"] = reply["run"]
             if not ok:
                 body["reason"] = reply["detail"]
                 if pending.gains is not None:

@@ -33,6 +33,7 @@ from ufmd.inbox import Arm, Command, Disarm, Reset, SetGains, SetReference, Star
 from ufmd.link import Link, LinkClosed
 from ufmd.loop import ControlLoop
 from ufmd.pid import PidGains
+from ufmd.recordings import RecordRequest
 from ufmd.reference import ReferenceConfig
 from ufmd.safety import State
 from ufmd.store import Saving
@@ -47,6 +48,7 @@ START_TIMEOUT_S = 20.0  # the bus process's start-up: Python, Zenoh, the session
 
 
 SaveGains = Callable[[PidGains | None, str], Saving | None]
+SubmitRecording = Callable[[RecordRequest], None]
 
 
 @dataclass
@@ -66,12 +68,16 @@ class BusLink:
     (the state directory's I/O thread) writes it while the loop runs on, and the loop takes it
     at the first cycle boundary after the write is done; one that cannot be written is refused
     with the reason, the active gains untouched. Gain sets apply in the order they came;
-    commands never wait for the disk."""
+    commands never wait for the disk. A recording request is not the loop's: it goes, with the
+    cycle it was taken at, to the main thread that owns the recordings (`record`), which answers
+    it in its own time."""
 
-    def __init__(self, loop: ControlLoop, requests_per_cycle: int, save_gains: SaveGains | None = None) -> None:
+    def __init__(self, loop: ControlLoop, requests_per_cycle: int, save_gains: SaveGains | None = None,
+                 record: SubmitRecording | None = None) -> None:
         self.loop = loop
         self.requests_per_cycle = requests_per_cycle
         self._save_gains = save_gains
+        self._record = record
         self.link: Link | None = None
         self._pending: list[_Request] = []  # in the order they came
         self._outbox: collections.deque[dict[str, Any]] = collections.deque()  # replies the link could not take yet
@@ -110,7 +116,7 @@ class BusLink:
         if message.get("kind") != "request":
             return
         try:
-            command = self._command(message)
+            command = self._command(message, self.loop.telemetry.seq, self.loop.cycle_index)
         except (ConfigError, ValueError, KeyError, TypeError) as exc:  # the bus validated it: a bug, or a foreign peer
             self.bad_requests += 1
             self._send_reply(self._reply(message.get("id"), False, f"bad request: {exc}", self.loop.cycle_index))
@@ -124,7 +130,15 @@ class BusLink:
                 return
             self._pending.append(_Request(message, command, saving))
             return
-        self.loop.inbox.put(command)
+        if isinstance(command, RecordRequest):
+            if self._record is None:
+                self._send_reply(self._reply(message.get("id"), False, "no recordings: the daemon has no state "
+                                             "directory to keep them in ([daemon] state_dir, --state-dir)",
+                                             self.loop.cycle_index))
+                return
+            self._record(command)
+        else:
+            self.loop.inbox.put(command)
         self._pending.append(_Request(message, command))
 
     def _take_saved(self) -> None:
@@ -159,7 +173,11 @@ class BusLink:
 
     def _answer_one(self, request: _Request, ok: bool, detail: str, cycle: int, gains_revision: int = -1) -> None:
         if request.answer:
-            self._send_reply(self._reply(request.message.get("id"), ok, detail, cycle, gains_revision))
+            reply = self._reply(request.message.get("id"), ok, detail, cycle, gains_revision)
+            run = getattr(request.command.reply, "run", None)
+            if run:
+                reply["run"] = run
+            self._send_reply(reply)
 
     def _send_reply(self, reply: dict[str, Any]) -> None:
         """A reply is never dropped: one the link cannot take now waits in the outbox, in order."""
@@ -181,12 +199,18 @@ class BusLink:
         return True
 
     @staticmethod
-    def _command(message: dict[str, Any]) -> Command:
+    def _command(message: dict[str, Any], seq: int = 0, cycle: int = 0) -> Command:
+        """The request as the loop's command; `seq` and `cycle`, the ring's and the loop's count
+        where it was taken (where a recording starts or stops)."""
         name = message["command"]
         if name == "gains":
             return SetGains(build(PidGains, message["gains"], "gains"))
         if name == "reference":
             return SetReference(build(ReferenceConfig, message["reference"], "reference").build())
+        if name == "record":
+            record = message["record"]
+            return RecordRequest(str(record["action"]), str(record.get("label", "")), str(record.get("requester", "")),
+                                 seq, cycle)
         return _COMMANDS[name]()
 
     def _reply(self, request_id: Any, ok: bool, detail: str, cycle: int, gains_revision: int = -1) -> dict[str, Any]:

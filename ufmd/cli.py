@@ -25,6 +25,7 @@ USER_ERRORS = (
     ("ufmd.arx", "ModelError", "error"),
     ("ufmd.ident.data", "DataError", "error"),
     ("ufmd.output_folder", "OutputError", "error"),
+    ("ufmd.recordings", "RunError", "error"),
     ("ufmd.hal", "HalError", "hardware error"),
 )
 

@@ -12,7 +12,7 @@ from typing import Any
 from ufmd.bus_config import DEFAULT_ENDPOINT
 from ufmd.client import AccessDenied, Client, ClientError, TelemetryTally
 from ufmd.columns import fit, width_of
-from ufmd.messages import COMMANDS, REFERENCE_FIELDS
+from ufmd.messages import COMMANDS, RECORD_ACTIONS, REFERENCE_FIELDS
 from ufmd.options import endpoint, positive_number
 from ufmd.pid import PidGains
 from ufmd.reference import ReferenceConfig
@@ -32,6 +32,8 @@ commands:
   stop       the output safe, then the daemon ends (exit 0, or 1 in FAULT)
   reset      FAULT -> IDLE, once the fault's cause is gone
   reference  a new reference (--kind and its parameters), from its time zero
+  record     start or stop recording a run into the state directory
+             (record start [--label TEXT], record stop; ufmd runs lists them)
 
 reference kinds: bang-bang, step (--amplitude-rad, --start-s), square
 (--amplitude-rad, --start-s, --period-s, --offset-rad), sine (--amplitude-rad,
@@ -83,6 +85,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                          formatter_class=argparse.RawDescriptionHelpFormatter,
                          description="Send a command to the daemon; it answers with what it did.")
     cmd.add_argument("name", choices=COMMANDS, metavar="COMMAND", help=", ".join(COMMANDS))
+    cmd.add_argument("action", nargs="?", choices=RECORD_ACTIONS, metavar="start|stop", help="for record")
+    cmd.add_argument("--label", help="for record start: a note kept with the run")
     cmd.add_argument("--kind", choices=ReferenceConfig.KINDS, help="for reference: the waveform")
     for name in sorted(REFERENCE_FIELDS - {"kind"}):
         cmd.add_argument(f"--{name.replace('_', '-')}", dest=name, type=float, metavar="X",
@@ -224,8 +228,19 @@ def _us(value: float | None) -> str:
     return "-" if value is None else f"{value:.1f} us"
 
 
+def _usage(text: str) -> int:
+    print(f"ufmd cmd: error: {text} (see ufmd cmd --help)", file=sys.stderr)
+    return EXIT_USAGE
+
+
 def _cmd(args: argparse.Namespace) -> int:
     arguments = {k: getattr(args, k) for k in REFERENCE_FIELDS if getattr(args, k) is not None}
+    if args.name == "record":
+        if args.action is None:
+            return _usage("record needs start or stop, e.g. ufmd cmd record start")
+        arguments = {"action": args.action, **({"label": args.label} if args.label else {})}
+    elif args.action is not None or args.label is not None:
+        return _usage(f"{args.name}: start, stop and --label are for record only")
     code, answer = _answer(args, lambda c: c.command(args.name, arguments))
     if answer and not args.json:
         text = answer.get("detail") or answer.get("reason", "")

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
+import json
 import logging
 import math
 import os
@@ -21,12 +23,12 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, TextIO
+from typing import Any, TextIO
 
 import numpy as np
 
+from ufmd import __version__, metrics
 from ufmd import config as config_mod
-from ufmd import metrics
 from ufmd.bus_link import BusLink, BusProcess, loop_status
 from ufmd.columns import fit, signed, width_of, wrap
 from ufmd.config import Config, ConfigError, backend_config
@@ -35,6 +37,7 @@ from ufmd.inbox import Inbox
 from ufmd.loop import ControlLoop, LoopStats, RealClock, Timebase, VirtualClock
 from ufmd.notify import Heartbeat, Notifier, watchdog_interval_s
 from ufmd.pid import Pid, PidGains
+from ufmd.recordings import RUNS_DIR, RunRecordings, column_facts
 from ufmd.rt import ControlThread, RtReport
 from ufmd.safety import State, Supervisor
 from ufmd.store import IoWorker, LastEnd, LoadedGains, Recorder, StateDirInUse, StateStore, io_error_text
@@ -45,6 +48,7 @@ log = logging.getLogger("ufmd")
 EXIT_OK = 0
 EXIT_FAULT = 1
 BUS_RESTART_EVERY_S = 5.0  # how often a bus process that died is started again
+REQUESTS_EVERY_S = 0.05  # how soon the main thread serves a recording request (its status line: once an interval)
 CONTROL_JOIN_S = 5.0  # how long the end waits for the control thread to leave its cycle
 #: Without a state directory nothing says how the last run ended: never start by itself.
 NOT_RECORDED = LastEnd(False, "no state directory ([daemon] state_dir), so nothing records how the last run ended")
@@ -168,6 +172,8 @@ def _run_real_time(config: Config, options: RunOptions, stop: StopRequest, out: 
     loop = system.loop
     recorder = Recorder(options.record_path, loop.telemetry) if options.record_path else None
     io = IoWorker(store) if store is not None else None
+    recordings = (RunRecordings(store.state_dir / RUNS_DIR, loop.telemetry, functools.partial(run_metadata, system))
+                  if store is not None else None)
     notifier = Notifier.from_environ()
     bus = link = control = None
     started = False
@@ -182,7 +188,7 @@ def _run_real_time(config: Config, options: RunOptions, stop: StopRequest, out: 
         if with_bus:
             try:
                 bus, link = start_bus(system, store, io, status_snapshot(system, io, last_end, 1),
-                                      configured_gains, starting.origin)
+                                      configured_gains, starting.origin, recordings)
             except ConfigError:
                 if not stop.event.is_set():
                     raise  # else the signal reached the bus process too, as it was starting
@@ -194,7 +200,7 @@ def _run_real_time(config: Config, options: RunOptions, stop: StopRequest, out: 
         # Every part is up: the HAL open, the bus serving, the loop running under its real-time
         # set-up: only now READY=1.
         notifier.ready(_notify_status(loop, system.rt_report))
-        _supervise(system, control, notifier, out, _Housekeeping(system, bus, link, recorder, io, last_end))
+        _supervise(system, control, notifier, out, _Housekeeping(system, bus, link, recorder, io, last_end, recordings))
     except BaseException as exc:
         error = f"{type(exc).__name__}: {exc}"
         raise
@@ -211,6 +217,8 @@ def _run_real_time(config: Config, options: RunOptions, stop: StopRequest, out: 
         confirmation = confirm_safe(system.hal, loop.hal_lost, loop.cycle_index * loop.period_s)
         if started:  # before the slower teardown, so that a kill during it cannot say otherwise
             _record_end(store, loop.supervisor.fault_reason, error)  # type: ignore[arg-type]
+        if recordings is not None:
+            recordings.close(_how_it_ended(loop.supervisor.fault_reason, error))
         if link is not None:
             link.close()
         if bus is not None:
@@ -232,6 +240,15 @@ def _ended_in_start_up(system: System, stop: StopRequest, out: TextIO) -> int:
     confirmation = confirm_safe(system.hal, system.loop.hal_lost, system.loop.cycle_index * system.loop.period_s)
     print(f"ufmd: {stop.name} before the loop started; nothing was run, {confirmation}", file=out, flush=True)
     return stop.exit_status
+
+
+def _how_it_ended(fault_reason: str, error: str) -> str:
+    """A recording's end when the daemon's end ends it."""
+    if error:
+        return f"the daemon ended with an error: {error}"
+    if fault_reason:
+        return f"the daemon stopped in FAULT: {fault_reason}"
+    return "the daemon stopped"
 
 
 def _record_end(store: StateStore, fault_reason: str, error: str) -> None:
@@ -319,13 +336,15 @@ def _start_or_stay_idle(loop: ControlLoop, autostart: bool, last_end: LastEnd) -
 
 def start_bus(
     system: System, store: StateStore | None, io: IoWorker | None, status: dict[str, Any] | None = None,
-    configured: PidGains | None = None, gains_origin: str = "",
+    configured: PidGains | None = None, gains_origin: str = "", recordings: RunRecordings | None = None,
 ) -> tuple[BusProcess, BusLink]:
     """Start the bus process on the system's shared ring (with `status`, the daemon's first status
-    snapshot; `configured`, the gains `ufmd gains reset` returns to, if not the active ones; and
-    where the active ones came from), and make its link the loop's slack task."""
+    snapshot; `configured`, the gains `ufmd gains reset` returns to, if not the active ones;
+    where the active ones came from; and who serves `cmd record`), and make its link the loop's
+    slack task."""
     config, loop = system.config, system.loop
-    link = BusLink(loop, config.bus.requests_per_cycle, io.save_gains if io is not None else None)
+    link = BusLink(loop, config.bus.requests_per_cycle, io.save_gains if io is not None else None,
+                   recordings.submit if recordings is not None else None)
     setup = {
         "config": config_mod.to_data(config), "source": config.source,
         "state_dir": config.daemon.state_dir if store is not None else "",
@@ -338,6 +357,24 @@ def start_bus(
     link.attach(bus.start())
     loop.slack = link.poll
     return bus, link
+
+
+def run_metadata(system: System) -> dict[str, Any]:
+    """What a recorded run is (ufmd.recordings): taken at its start and again at its end."""
+    config, loop, hal = system.config, system.loop, system.hal
+    model = getattr(hal, "model", None)
+    digest = hashlib.sha256(json.dumps(config_mod.to_data(config), sort_keys=True).encode()).hexdigest()
+    return {
+        "ufmd_version": __version__, "rig": hal.info.name, "rig_id": config.bus.rig_id,
+        "ts_s": loop.period_s, **column_facts(),
+        "gains": dataclasses.asdict(loop.pid.gains), "gains_revision": loop.gains_revision,
+        "gain_bounds": dataclasses.asdict(config.gain_bounds),
+        "model": model.name if model is not None else "", "config_source": config.source,
+        "config_sha256": digest, "reference": loop.reference.name,
+        "output_limits_volts": [config.pid.output_min_volts, config.pid.output_max_volts],
+        "dac_range_volts": list(hal.info.dac_range_volts), "state": loop.supervisor.state.name,
+        "fault": loop.supervisor.fault_reason,
+    }
 
 
 def status_snapshot(system: System, io: IoWorker | None, last_end: LastEnd, bus_starts: int) -> dict[str, Any]:
@@ -381,7 +418,7 @@ def _start_control(system: System, stop: threading.Event, max_cycles: int | None
 @dataclass
 class _Housekeeping:
     """What the main thread looks after once a period of the status line: the bus process,
-    the recording, the status snapshot."""
+    the recordings, the status snapshot; and, more often, the recording requests."""
 
     system: System
     bus: BusProcess | None
@@ -389,15 +426,23 @@ class _Housekeeping:
     recorder: Recorder | None
     io: IoWorker | None
     last_end: LastEnd
+    recordings: RunRecordings | None = None
     _bus_restart_at: float = 0.0
 
     def __call__(self) -> None:
+        self.serve_requests()
         if self.recorder is not None:
             self.recorder.drain()
+        if self.recordings is not None:
+            self.recordings.drain()
         if self.bus is not None and self.link is not None:
             if not self.bus.alive():
                 self._restart_bus()
             self.link.send_status(self.snapshot())
+
+    def serve_requests(self) -> None:
+        if self.recordings is not None:
+            self.recordings.serve()
 
     def snapshot(self) -> dict[str, Any]:
         return status_snapshot(self.system, self.io, self.last_end, self.bus.starts if self.bus else 0)
@@ -420,7 +465,7 @@ class _Housekeeping:
             log.error("the bus did not come back: %s", exc)
 
 
-def _supervise(system: System, control: ControlThread, notifier: Notifier, out: TextIO, housekeeping: Callable[[], None]) -> None:
+def _supervise(system: System, control: ControlThread, notifier: Notifier, out: TextIO, housekeeping: _Housekeeping) -> None:
     """Status lines, housekeeping and the systemd heartbeat until the control thread ends."""
     loop = system.loop
     interval = system.config.daemon.status_interval_s
@@ -429,7 +474,12 @@ def _supervise(system: System, control: ControlThread, notifier: Notifier, out: 
     status = functools.partial(_notify_status, loop, system.rt_report)
     with Heartbeat(notifier, lambda: loop.stats.cycles, status, watchdog_s or interval, watchdog_s is not None):
         housekeeping()
-        while not control.done.wait(interval):
+        next_status_s = time.monotonic() + interval
+        while not control.done.wait(min(interval, REQUESTS_EVERY_S)):
+            housekeeping.serve_requests()
+            if time.monotonic() < next_status_s:
+                continue
+            next_status_s = max(next_status_s + interval, time.monotonic())
             _drain_events(loop)
             housekeeping()
             print(_status_line(loop, per_status, width_of(out)), file=out, flush=True)

@@ -149,32 +149,46 @@ def rejection(reason: str, **extra: Any) -> dict[str, Any]:
 
 # -- commands -----------------------------------------------------------------------------------
 
-COMMANDS = ("arm", "start", "disarm", "stop", "reset", "reference")
+COMMANDS = ("arm", "start", "disarm", "stop", "reset", "reference", "record")
 REFERENCE_FIELDS = {"kind", "amplitude_rad", "start_s", "period_s", "frequency_hz", "offset_rad"}
+RECORD_FIELDS = {"action", "label"}
+RECORD_ACTIONS = ("start", "stop")
+#: The commands that take arguments, and their fields.
+COMMAND_FIELDS = {"reference": REFERENCE_FIELDS, "record": RECORD_FIELDS}
+REQUIRED_FIELD = {"reference": "kind", "record": "action"}
 
 
 def parse_command_request(name: str, message: Mapping[str, Any] | None) -> tuple[dict[str, Any], str]:
-    """The command's arguments (reference fields for `reference`) and the requester."""
+    """The command's arguments (reference fields for `reference`, the action and an optional
+    label for `record`) and the requester."""
     if name not in COMMANDS:
         raise MessageError(f"unknown command {shown(name)}; known: {', '.join(COMMANDS)}")
+    fields = COMMAND_FIELDS.get(name, set())
     if message is None:
-        if name == "reference":
-            raise MessageError("reference: expected a payload with at least 'kind'")
+        if name in REQUIRED_FIELD:
+            raise MessageError(f"{name}: expected a payload with at least '{REQUIRED_FIELD[name]}'")
         return {}, ""
     _check_version(message)
-    allowed = {"v", "requester"} | (REFERENCE_FIELDS if name == "reference" else set())
-    _check_fields(message, allowed)
-    arguments = {k: v for k, v in message.items() if k in REFERENCE_FIELDS}
-    if name == "reference" and "kind" not in arguments:
-        raise MessageError("reference: missing field kind")
+    _check_fields(message, {"v", "requester"} | fields)
+    arguments = {k: v for k, v in message.items() if k in fields}
+    if name in REQUIRED_FIELD and REQUIRED_FIELD[name] not in arguments:
+        raise MessageError(f"{name}: missing field {REQUIRED_FIELD[name]}")
+    if name == "record":
+        if arguments["action"] not in RECORD_ACTIONS:
+            raise MessageError(f"record: action = {shown(arguments['action'])}: expected one of "
+                               f"{', '.join(RECORD_ACTIONS)}")
+        arguments["label"] = _text(arguments, "label")
     return arguments, _text(message, "requester")
 
 
-def command_request(name: str, arguments: Mapping[str, Any]) -> dict[str, Any]:
+def command_request(name: str, arguments: Mapping[str, Any], requester: str = "") -> dict[str, Any]:
     """What the bus passes to the control loop for a command: its name and, for `reference`,
     the arguments as the ReferenceConfig they make holds them (floats: an integer of JSON may be
     too large for msgpack); whether the reference fits the rig's limits is the loop's to judge,
-    the one place that knows the active limits."""
+    the one place that knows the active limits. A recording request carries its requester,
+    whom the run's metadata names."""
+    if name == "record":
+        return {"command": name, "record": {**arguments, "requester": requester}}
     if name != "reference":
         return {"command": name}
     try:

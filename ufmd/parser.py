@@ -61,6 +61,8 @@ SUBCOMMANDS: dict[str, Subcommand] = {
     "dashboard": Subcommand("ufmd.dashboard.command", "a live operator page in the browser: plots, state, gains, commands"),
     "identify": Subcommand("ufmd.ident.command", "identify ARX models of a recorded run (LS, CSA, FPA)"),
     "tune": Subcommand("ufmd.tune.command", "tune PID gains on an ARX model (FPA or CSA)"),
+    "runs": Subcommand("ufmd.runs_command", "the recorded runs: list, show, export as CSV or MATLAB .mat"),
+    "report": Subcommand("ufmd.report.command", "the study's Table 35.3 and figures from recorded runs"),
     "sim-device": Subcommand("hal_sim.device_command", "run an emulated DAQ board (serial pty or CAN)"),
 }
 

@@ -58,10 +58,10 @@ def write_atomically(path: Path, data: bytes) -> None:
         tmp.unlink(missing_ok=True)  # a full disk: leave no half file behind
         exc.filename = str(path)  # the file that could not be written, not its temporary
         raise
-    _fsync_directory(path.parent)
+    fsync_directory(path.parent)
 
 
-def _fsync_directory(directory: Path) -> None:
+def fsync_directory(directory: Path) -> None:
     """Make a rename or a removal in `directory` survive a crash."""
     dir_fd = os.open(directory, os.O_RDONLY)
     try:
@@ -185,7 +185,7 @@ class StateStore:
     def forget_gains(self) -> None:
         """No persisted gains: the next start uses the configured ones (`ufmd gains reset`)."""
         self.gains_path.unlink(missing_ok=True)
-        _fsync_directory(self.state_dir)
+        fsync_directory(self.state_dir)
 
     def last_end(self) -> LastEnd:
         path = self.run_path
@@ -283,16 +283,18 @@ def _whole_records_end(tail: bytes) -> int:
     return end
 
 
-def write_recording(path: Path, columns: Any, header: str) -> int:
+def write_recording(path: Path, columns: Any, header: str, metadata: dict[str, str] | None = None) -> int:
     """A run as CSV, a column per telemetry field (ufmd.telemetry_schema) under its name
     (`ufmd identify FILE --input u_volts --output y_rad` reads it); `columns` maps the names to
-    arrays (telemetry rows do). NaN (no reference, no reading) is written as `nan`. Returns the
-    number of rows."""
+    arrays (telemetry rows do), `metadata` gives comment lines `# key = value` above the header
+    (ufmd.ident.metadata reads them). NaN (no reference, no reading) is written as `nan`.
+    Returns the number of rows."""
     import numpy as np
 
     table = np.column_stack([np.asarray(columns[f.name], dtype=float) for f in FIELDS])
     tmp = path.with_name(f".{path.name}.tmp")
-    np.savetxt(tmp, table, delimiter=",", header=",".join(f.name for f in FIELDS), comments="",
+    comments = "".join(f"# {key} = {value}\n" for key, value in (metadata or {}).items())
+    np.savetxt(tmp, table, delimiter=",", header=comments + ",".join(f.name for f in FIELDS), comments="",
                fmt=[f.csv_format for f in FIELDS])
     with open(tmp, "rb+") as f:
         os.fsync(f.fileno())
@@ -304,23 +306,37 @@ def write_recording(path: Path, columns: Any, header: str) -> int:
 class Recorder:
     """Every cycle of a run on disk, however long the run: the ring is drained off the hot path
     (by the daemon's main thread, or between cycles in virtual time) into a spool of the ring's
-    raw rows, one write per drain, and the spool becomes the CSV when the run ends."""
+    raw rows, one write per drain, and the spool becomes the CSV when the run ends.
 
-    def __init__(self, path: Path, ring: Any) -> None:
+    `first_seq` is the ring's sequence number of the first cycle to keep (default: the next one
+    pushed); `rows(until_seq)` keeps no cycle from that one on, even one an earlier drain took.
+    A cycle the ring overwrote before a drain took it is counted in `lost`, never silently
+    skipped."""
+
+    def __init__(self, path: Path, ring: Any, first_seq: int | None = None) -> None:
         self.path = Path(path)
         self.ring = ring
-        self.next_seq = ring.seq
+        self.first_seq = ring.seq if first_seq is None else first_seq
+        self.next_seq = self.first_seq
         self.lost = 0
+        self._chunks: list[tuple[int, int]] = []  # (first seq, rows) of each drain's write to the spool
         self._spool_path = self.path.with_name(f".{self.path.name}.spool")
         self._spool = open(self._spool_path, "wb")
 
-    def drain(self) -> None:
+    def drain(self, until_seq: int | None = None) -> None:
         seqs, rows = self.ring.rows_since(self.next_seq)
+        if until_seq is not None:
+            keep = seqs < until_seq
+            seqs, rows = seqs[keep], rows[keep]
         if len(seqs) == 0:
+            if until_seq is not None and until_seq > self.next_seq:  # every one of them overwritten
+                self.lost += until_seq - self.next_seq
+                self.next_seq = until_seq
             return
         self.lost += int(seqs[0]) - self.next_seq
         self.next_seq = int(seqs[-1]) + 1
         rows.tofile(self._spool)
+        self._chunks.append((int(seqs[0]), len(seqs)))
 
     def drain_when_half_full(self) -> None:
         if self.ring.seq - self.next_seq >= self.ring.capacity // 2:
@@ -331,15 +347,24 @@ class Recorder:
         self._spool.close()
         self._spool_path.unlink(missing_ok=True)
 
-    def finish(self, header: str) -> tuple[int, int]:
-        """Write the CSV; the number of rows and of samples lost (the ring lapped a drain)."""
+    def rows(self, until_seq: int | None = None) -> Any:
+        """Every row kept before `until_seq`, from the spool (which is then removed), after a
+        last drain; `lost` then counts those of that span the ring overwrote."""
         import numpy as np
 
-        self.drain()
+        self.drain(until_seq)
         self._spool.close()
         rows = np.fromfile(self._spool_path, dtype=self.ring.rows.dtype)
         self._spool_path.unlink()
-        count = write_recording(self.path, rows, header)
+        if until_seq is None:
+            return rows
+        kept = sum(min(count, max(0, until_seq - first)) for first, count in self._chunks)
+        self.lost = until_seq - self.first_seq - kept
+        return rows[:kept]
+
+    def finish(self, header: str) -> tuple[int, int]:
+        """Write the CSV; the number of rows and of samples lost (the ring lapped a drain)."""
+        count = write_recording(self.path, self.rows(), header)
         return count, self.lost
 
 

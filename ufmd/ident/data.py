@@ -3,7 +3,9 @@
 - CSV (`,` `;` or tab) and whitespace text (.dat, .txt, anything else), with or without a header
   row: columns by name or 0-based position (ufmd.ident.tables);
 - MATLAB .mat, v4 to v7.3, and NumPy .npz: a matrix variable and its columns, or one vector
-  variable per signal (ufmd.ident.containers).
+  variable per signal (ufmd.ident.containers);
+- a run folder of the daemon (`ufmd cmd record`): its data.npz, which names its period, input,
+  output and units itself.
 
 What the file says about itself (ufmd.ident.metadata: period, default columns, units, open or
 closed loop) fills in what the command line leaves out. Without a choice, a record of exactly
@@ -26,6 +28,7 @@ from ufmd.arx import ArxModel
 from ufmd.ident.containers import read_mat, read_npz
 from ufmd.ident.metadata import FREQUENCY_NAMES, PERIOD_NAMES, DataError
 from ufmd.ident.tables import Table, read_csv, read_whitespace
+from ufmd.recordings import DATA_FILE as RUN_DATA_FILE
 from ufmd.telemetry_schema import FIELDS
 
 Column = str | int
@@ -92,6 +95,8 @@ def parse_column(text: str) -> Column:
 
 def load(path: Path | str, selection: Selection = Selection(), ts_s: float | None = None) -> IoRecord:
     path = Path(path)
+    if path.is_dir() and (path / RUN_DATA_FILE).is_file():  # a run folder of the daemon (ufmd.recordings)
+        path = path / RUN_DATA_FILE
     if not path.is_file():
         raise DataError(f"{path}: no such file")
     suffix = path.suffix.lower()

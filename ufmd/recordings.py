@@ -1,0 +1,347 @@
+"""Run files: every cycle of a recorded run and what the run was, kept in the state directory.
+
+`ufmd cmd record start` and `stop` reach the control thread like any command; it notes the
+telemetry ring's sequence number at that cycle and hands the request to the daemon's main
+thread (`RunRecordings.submit`, which never blocks), the one that owns the recordings: it
+drains the ring into the run's spool (ufmd.store.Recorder) once a status interval, off the hot
+path, and writes the run's files when it ends. The recording starts and stops at the cycle the
+loop took the request, however late the main thread serves it (the ring holds
+`[loop] telemetry_capacity` cycles); a cycle the ring overwrote before a drain is counted as
+lost, never skipped without a word.
+
+A run is the folder `<state_dir>/runs/<id>/`, `<id>` = `YYYYmmdd-HHMMSS-xxxxxx` (UTC, then
+random):
+
+    data.npz    one vector per telemetry field (ufmd.telemetry_schema), and the metadata
+                `ufmd identify` reads: ts_s, input, output, units
+    meta.json   what the run was: gains, model, configuration digest, reference, ufmd's
+                version, start, end and how it ended, Ts, the input and output columns
+
+While it records, and after a crash, the folder is `.<id>.partial` (its meta.json says when
+it started, and "recording" as its end): it is renamed to `<id>` only once both files are
+whole on disk, so that a folder that looks complete is complete.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import queue
+import secrets
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ufmd.inbox import Command, Reply
+from ufmd.store import Recorder, fsync_directory, io_error_text, write_atomically
+from ufmd.telemetry_schema import FIELDS
+
+log = logging.getLogger("ufmd.recordings")
+
+RUNS_DIR = "runs"
+DATA_FILE = "data.npz"
+META_FILE = "meta.json"
+PARTIAL_SUFFIX = ".partial"
+RUN_SCHEMA = 1
+ACTIONS = ("start", "stop")
+INPUT_FIELD = "u_volts"  # what identification takes as the input of a run, and its output
+OUTPUT_FIELD = "y_rad"
+STATE_FAULT = 3  # the `state` column's code of FAULT (ufmd.telemetry_schema)
+
+
+class RunError(ValueError):
+    """A run that cannot be found or read; the text says which and why."""
+
+
+class RecordReply(Reply):
+    """A recording request's reply: the run it started or finished, for the client."""
+
+    __slots__ = ("run",)
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.run: dict[str, Any] = {}
+
+
+@dataclass(frozen=True)
+class RecordRequest(Command):
+    """`cmd record start|stop`, as the control thread took it: `seq` is the telemetry ring's
+    sequence number at that cycle (a start keeps the cycles from it on, a stop those before)."""
+
+    action: str
+    label: str
+    requester: str
+    seq: int
+    cycle: int
+    reply: RecordReply = field(default_factory=RecordReply, compare=False, kw_only=True)
+
+
+def units_text() -> str:
+    """`name=unit` of every field that has a unit, as ufmd.ident.metadata reads `units`."""
+    return ", ".join(f"{f.name}={f.unit}" for f in FIELDS if f.unit)
+
+
+def column_facts() -> dict[str, Any]:
+    """Which column is what: written into every run's metadata."""
+    return {"time": "t_s", "input": INPUT_FIELD, "output": OUTPUT_FIELD, "reference": "r_rad",
+            "columns": [{"name": f.name, "unit": f.unit, "doc": f.doc} for f in FIELDS]}
+
+
+def new_run_id(now_s: float) -> str:
+    return f"{time.strftime('%Y%m%d-%H%M%S', time.gmtime(now_s))}-{secrets.token_hex(3)}"
+
+
+class Recording:
+    """One run being recorded: its partial folder, its spool, and its files at the end."""
+
+    def __init__(self, runs_dir: Path, ring: Any, request: RecordRequest, metadata: dict[str, Any]) -> None:
+        now = time.time()
+        self.run_id = new_run_id(now)
+        self.runs_dir = runs_dir
+        self.final_path = runs_dir / self.run_id
+        self.path = runs_dir / f".{self.run_id}{PARTIAL_SUFFIX}"
+        self.error = ""  # why the recording failed ("" while it goes well)
+        self.meta: dict[str, Any] = {
+            "v": RUN_SCHEMA, "id": self.run_id, "label": request.label, "requester": request.requester,
+            "started_unix_s": now, "started_utc": _utc(now), "first_cycle": request.cycle, "end": "recording",
+            **metadata,
+        }
+        runs_dir.mkdir(parents=True, exist_ok=True)
+        self.path.mkdir()
+        write_atomically(self.path / META_FILE, _json(self.meta))
+        fsync_directory(runs_dir)
+        self.recorder = Recorder(self.path / DATA_FILE, ring, first_seq=request.seq)
+
+    def drain(self) -> None:
+        if self.error:
+            return
+        try:
+            self.recorder.drain()
+        except OSError as exc:  # a full disk: the run is abandoned, the daemon goes on
+            self._fail(exc)
+
+    def finish(self, until_seq: int | None, end: str, metadata: dict[str, Any]) -> dict[str, Any]:
+        """Write the run's files and give the folder its final name; returns its metadata (with
+        "path"). An OSError leaves the partial folder, which says it failed and why."""
+        if self.error:
+            raise OSError(self.error)
+        try:
+            rows = self.recorder.rows(until_seq)
+            columns = {f.name: rows[f.name] for f in FIELDS}
+            self.meta.update({
+                "end": end, "ended_unix_s": time.time(), "samples": len(rows), "lost": self.recorder.lost,
+                "faults": fault_count(columns["state"]),
+                "at_end": {k: v for k, v in metadata.items() if self.meta.get(k) != v},
+            })
+            self.meta["ended_utc"] = _utc(self.meta["ended_unix_s"])
+            _write_data(self.path / DATA_FILE, columns, self.meta)
+            write_atomically(self.path / META_FILE, _json(self.meta))
+            os.rename(self.path, self.final_path)
+            fsync_directory(self.runs_dir)
+        except OSError as exc:
+            self._fail(exc)
+            raise
+        log.info("run %s: %d samples recorded (%d lost), %s: %s", self.run_id, self.meta["samples"],
+                 self.meta["lost"], end, self.final_path)
+        return {**self.meta, "path": str(self.final_path)}
+
+    def _fail(self, exc: OSError) -> None:
+        self.error = io_error_text(exc)
+        log.error("run %s: recording failed: %s", self.run_id, self.error)
+        self.recorder.discard()
+        try:
+            write_atomically(self.path / META_FILE, _json({**self.meta, "end": f"failed: {self.error}"}))
+        except OSError:
+            pass  # the disk that failed the spool: the folder stays partial either way
+
+
+def fault_count(state: np.ndarray) -> int:
+    """How many times the loop went into FAULT in these cycles."""
+    faulted = np.asarray(state) == STATE_FAULT
+    return int(np.count_nonzero(faulted[1:] & ~faulted[:-1]) + (1 if len(faulted) and faulted[0] else 0))
+
+
+def _write_data(path: Path, columns: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+    """The columns and what `ufmd identify` needs to read them alone; fsync'ed."""
+    with open(path, "wb") as f:
+        np.savez(f, **columns, ts_s=np.float64(meta["ts_s"]), input=np.str_(INPUT_FIELD),
+                 output=np.str_(OUTPUT_FIELD), units=np.str_(units_text()))
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _json(data: dict[str, Any]) -> bytes:
+    return (json.dumps(data, indent=2, allow_nan=False) + "\n").encode()
+
+
+def _utc(unix_s: float) -> str:
+    return time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(unix_s))
+
+
+Describe = Callable[[], dict[str, Any]]
+
+
+class RunRecordings:
+    """The daemon's recordings, served by its main thread: requests in (from the control
+    thread), at most one run at a time, its drains, and its end when the daemon ends.
+
+    `describe()` gives what the run is at the moment (gains, model, reference, ts_s, ...): taken
+    when the run starts, and again when it ends, where `at_end` keeps what changed meanwhile
+    (the gains, the reference, a latched fault)."""
+
+    def __init__(self, runs_dir: Path, ring: Any, describe: Describe) -> None:
+        self.runs_dir = runs_dir
+        self.ring = ring
+        self.describe = describe
+        self.active: Recording | None = None
+        self._requests: queue.SimpleQueue[RecordRequest] = queue.SimpleQueue()
+
+    def submit(self, request: RecordRequest) -> None:
+        """The control thread's call: queued for `serve`, never waits."""
+        self._requests.put(request)
+
+    def serve(self) -> None:
+        """Answer what the control thread handed over (the main thread's call)."""
+        while True:
+            try:
+                request = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            if request.action == "start":
+                self._start(request)
+            else:
+                self._stop(request)
+
+    def drain(self) -> None:
+        if self.active is not None:
+            self.active.drain()
+
+    def close(self, end: str) -> None:
+        """The daemon ends: the run being recorded ends with it, with how the daemon ended; a
+        request still waiting is refused."""
+        while True:
+            try:
+                request = self._requests.get_nowait()
+            except queue.Empty:
+                break
+            request.reply.complete(False, "the daemon is stopping", request.cycle)
+        if self.active is not None:
+            recording, self.active = self.active, None
+            try:
+                recording.finish(None, end, self.describe())
+            except OSError:
+                pass  # logged; the partial folder says it failed
+
+    def _start(self, request: RecordRequest) -> None:
+        if self.active is not None:
+            request.reply.complete(False, f"already recording run {self.active.run_id} (from cycle "
+                                   f"{self.active.meta['first_cycle']}): ufmd cmd record stop first", request.cycle)
+            return
+        try:
+            recording = Recording(self.runs_dir, self.ring, request, self.describe())
+        except OSError as exc:
+            request.reply.complete(False, f"not recording: {io_error_text(exc)}", request.cycle)
+            return
+        self.active = recording
+        request.reply.run = {"id": recording.run_id, "path": str(recording.final_path)}
+        request.reply.complete(True, f"recording run {recording.run_id} from cycle {request.cycle} "
+                               f"(its files: {recording.final_path}, once stopped)", request.cycle)
+
+    def _stop(self, request: RecordRequest) -> None:
+        recording = self.active
+        if recording is None:
+            request.reply.complete(False, "not recording (ufmd cmd record start begins a run)", request.cycle)
+            return
+        self.active = None
+        try:
+            meta = recording.finish(request.seq, f"stopped by request of {request.requester or '?'}", self.describe())
+        except OSError:
+            request.reply.complete(False, f"run {recording.run_id} failed: {recording.error}; what was recorded is "
+                                   f"in {recording.path}", request.cycle)
+            return
+        request.reply.run = {k: meta[k] for k in ("id", "path", "samples", "lost")}
+        lost = f", {meta['lost']} LOST (the ring was overwritten before a drain)" if meta["lost"] else ", none lost"
+        request.reply.complete(True, f"run {meta['id']}: {meta['samples']} samples{lost}; {meta['path']}",
+                               request.cycle)
+
+
+# -- reading runs ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Run:
+    path: Path
+    meta: dict[str, Any]
+
+    @property
+    def complete(self) -> bool:
+        return not self.path.name.endswith(PARTIAL_SUFFIX)
+
+    @property
+    def run_id(self) -> str:
+        return str(self.meta.get("id") or self.path.name.strip(".").removesuffix(PARTIAL_SUFFIX))
+
+    @property
+    def data_path(self) -> Path:
+        return self.path / DATA_FILE
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """The run's columns by field name."""
+        if not self.complete:
+            raise RunError(f"{self.path}: an incomplete run ({self.meta.get('end', '?')}): its data were never "
+                           "written")
+        try:
+            with np.load(self.data_path, allow_pickle=False) as archive:
+                return {f.name: archive[f.name] for f in FIELDS if f.name in archive.files}
+        except (OSError, ValueError, KeyError) as exc:
+            raise RunError(f"{self.data_path}: unreadable ({type(exc).__name__}: {exc})") from None
+
+
+def read_run(path: Path) -> Run:
+    meta_path = path / META_FILE
+    try:
+        meta = json.loads(meta_path.read_text())
+    except FileNotFoundError:
+        raise RunError(f"{path}: not a run folder (no {META_FILE})") from None
+    except (OSError, ValueError) as exc:
+        raise RunError(f"{meta_path}: unreadable ({type(exc).__name__}: {exc})") from None
+    if not isinstance(meta, dict) or meta.get("v") != RUN_SCHEMA:
+        raise RunError(f"{meta_path}: not a run record of schema {RUN_SCHEMA}")
+    return Run(path, meta)
+
+
+def list_runs(state_dir: Path) -> list[Run]:
+    """Every run in the state directory, oldest first, complete or not (an unreadable folder is
+    skipped with a warning)."""
+    runs_dir = Path(state_dir) / RUNS_DIR
+    if not runs_dir.is_dir():
+        return []
+    runs = []
+    for path in sorted(runs_dir.iterdir(), key=lambda p: p.name.lstrip(".")):
+        if not path.is_dir():
+            continue
+        try:
+            runs.append(read_run(path))
+        except RunError as exc:
+            log.warning("%s", exc)
+    return runs
+
+
+def find_run(state_dir: Path, name: str) -> Run:
+    """A run by its folder (a path), its id, or the start of its id."""
+    given = Path(name)
+    if given.is_dir():
+        return read_run(given)
+    runs = [run for run in list_runs(state_dir) if run.complete]
+    exact = [run for run in runs if run.run_id == name]
+    matches = exact or [run for run in runs if run.run_id.startswith(name)]
+    if len(matches) == 1:
+        return matches[0]
+    where = Path(state_dir) / RUNS_DIR
+    if not matches:
+        raise RunError(f"no run '{name}' in {where} (ufmd runs list shows them; a run folder's path works too)")
+    raise RunError(f"'{name}' names {len(matches)} runs in {where}: {', '.join(r.run_id for r in matches[:5])}")
