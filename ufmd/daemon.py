@@ -553,24 +553,11 @@ def _record(system: System, recorder: Recorder, out: TextIO) -> None:
     print(f"ufmd: {rows} samples recorded to {recorder.path}{note}", file=out)
 
 
-def _last_run(running: np.ndarray) -> np.ndarray:
-    """The cycles of the last stretch of RUNNING (the reference's last run from its start)."""
-    ends = np.flatnonzero(running)
-    if len(ends) == 0:
-        return running
-    last = ends[-1]
-    stopped_before = np.flatnonzero(~running[:last])
-    first = stopped_before[-1] + 1 if len(stopped_before) else 0
-    out = np.zeros_like(running)
-    out[first:last + 1] = True
-    return out
-
-
 def _print_summary(system: System, out: TextIO) -> None:
     loop = system.loop
     telemetry = loop.telemetry
     record = telemetry.since(0)
-    running = _last_run(record["state"] == State.RUNNING) & (record["missed"] == 0)
+    running = metrics.last_running_stretch(record["state"] == State.RUNNING) & (record["missed"] == 0)
     if np.count_nonzero(running) > 1:
         t = record["t_s"][running]
         t = t - t[0]

@@ -41,6 +41,38 @@ class TrackingSummary:
         return max((m.steady_state_error_rad for m in self.segments), default=0.0)
 
 
+def last_running_stretch(running: np.ndarray) -> np.ndarray:
+    """The cycles of the last stretch of RUNNING in `running` (the reference's last run from its
+    start): what the daemon's summary and a run's report measure."""
+    ends = np.flatnonzero(running)
+    if len(ends) == 0:
+        return running
+    last = ends[-1]
+    stopped_before = np.flatnonzero(~running[:last])
+    first = stopped_before[-1] + 1 if len(stopped_before) else 0
+    out = np.zeros_like(running)
+    out[first:last + 1] = True
+    return out
+
+
+def recorded_segments(t: np.ndarray, r: np.ndarray, period_s: float) -> tuple[Segment, ...]:
+    """The piecewise-constant segments of a recorded reference `r` over the times `t`: a new
+    segment wherever r changes, each ending a period after its last sample (the reference's own
+    segments, for one that switches on the loop's grid)."""
+    t, r = np.asarray(t, dtype=float), np.asarray(r, dtype=float)
+    if len(t) == 0:
+        return ()
+    starts = np.concatenate(([0], np.flatnonzero(np.diff(r) != 0.0) + 1))
+    ends = np.concatenate((starts[1:], [len(t)]))
+    out: list[Segment] = []
+    for first, stop in zip(starts, ends):
+        target = float(r[first])
+        step = 0.0 if not out else target - out[-1].target_rad
+        end_s = float(t[stop]) if stop < len(t) else float(t[-1]) + period_s
+        out.append(Segment(float(t[first]), end_s, target, step))
+    return tuple(out)
+
+
 def mse(a: np.ndarray, b: np.ndarray) -> float:
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     return float(np.mean((a - b) ** 2)) if a.size else float("nan")

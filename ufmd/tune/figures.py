@@ -22,14 +22,14 @@ DPI = 110
 
 def write_figures(out: Path, run: ClosedLoopRun, names: list[str], result: TuneResult) -> list[Path]:
     return [
-        _save(_responses(run, names), out / "responses.png"),
-        _save(_voltage(run, names), out / "voltage.png"),
-        _save(_convergence(result), out / "convergence.png"),
-        _save(_gains(result), out / "gains_convergence.png"),
+        save(_responses(run, names), out / "responses.png"),
+        save(_voltage(run, names), out / "voltage.png"),
+        save(_convergence(result), out / "convergence.png"),
+        save(_gains(result), out / "gains_convergence.png"),
     ]
 
 
-def _save(figure: Figure, path: Path) -> Path:
+def save(figure: Figure, path: Path) -> Path:
     figure.savefig(path, dpi=DPI)
     plt.close(figure)
     return path

@@ -1,5 +1,7 @@
 """The study's Table 35.3 for a set of gain sets: overshoot and steady-state error of the
-positive and the negative pulse, MSE, the objective, and the improvement over the baseline."""
+positive and the negative pulse, MSE, the objective, and the improvement over the baseline.
+`ufmd tune` makes it from simulated runs, `ufmd report` from recorded ones (which have no
+objective)."""
 
 from __future__ import annotations
 
@@ -26,7 +28,7 @@ class PulseMetrics:
 class GainSetRow:
     name: str
     gains: PidGains
-    objective: float
+    objective: float | None  # None: a recorded run, scored by no tuning criterion
     mse_rad2: float
     positive: PulseMetrics | None
     negative: PulseMetrics | None
@@ -45,40 +47,50 @@ def _improvement(baseline: float, value: float) -> float:
     return 100.0 * (baseline - value) / baseline if baseline else 0.0
 
 
+def gain_set_rows(
+    named: list[tuple[str, PidGains, metrics.TrackingSummary]], objectives: list[float | None]
+) -> list[GainSetRow]:
+    """A row for each (name, gains, summary), the first being the baseline."""
+    base = named[0][2]
+    return [
+        GainSetRow(
+            name, gains, objective, s.mse_rad2, _pulse(s, +1.0), _pulse(s, -1.0),
+            _improvement(base.mse_rad2, s.mse_rad2),
+            _improvement(base.max_overshoot_percent, s.max_overshoot_percent),
+        )
+        for (name, gains, s), objective in zip(named, objectives)
+    ]
+
+
 def compare(
     rig: Rig, scenario: Scenario, objective: Objective, gain_sets: dict[str, PidGains]
 ) -> tuple[list[GainSetRow], ClosedLoopRun]:
     """Rows for each named gain set, the first being the baseline, and their runs."""
-    names = list(gain_sets)
     population = np.array([[g.kp, g.ki, g.kd] for g in gain_sets.values()])
     run = simulate(rig, scenario, population)
     segments = scenario.reference.segments(scenario.duration_s)
     costs = objective(run, segments, (scenario.pid.output_min_volts, scenario.pid.output_max_volts))
     summaries = [metrics.tracking_summary(run.t_s, run.r_rad, y, segments) for y in run.y_rad]
-    base = summaries[0]
-    rows = [
-        GainSetRow(
-            name, gain_sets[name], float(costs[i]), s.mse_rad2, _pulse(s, +1.0), _pulse(s, -1.0),
-            _improvement(base.mse_rad2, s.mse_rad2),
-            _improvement(base.max_overshoot_percent, s.max_overshoot_percent),
-        )
-        for i, (name, s) in enumerate(zip(names, summaries))
-    ]
-    return rows, run
+    named = [(name, gains, s) for (name, gains), s in zip(gain_sets.items(), summaries)]
+    return gain_set_rows(named, [float(c) for c in costs]), run
 
 
-def markdown_table(rows: list[GainSetRow], criterion: str) -> str:
+def markdown_table(rows: list[GainSetRow], criterion: str | None, first: str = "gains") -> str:
+    """The table; without a `criterion`, no objective column (recorded runs)."""
+    scored = criterion is not None
     lines = [
-        f"| gains | Kp | Ki | Kd | overshoot + pulse (%) | ss error + pulse (rad) | overshoot − pulse (%) "
-        f"| ss error − pulse (rad) | MSE (rad²) | {criterion} | MSE improvement (%) | overshoot improvement (%) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        f"| {first} | Kp | Ki | Kd | overshoot + pulse (%) | ss error + pulse (rad) | overshoot − pulse (%) "
+        f"| ss error − pulse (rad) | MSE (rad²) |{f' {criterion} |' if scored else ''} MSE improvement (%) "
+        "| overshoot improvement (%) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if scored else ""),
     ]
     for r in rows:
         def pulse(p: PulseMetrics | None) -> str:
             return "- | -" if p is None else f"{p.overshoot_percent:.2f} | {p.steady_state_error_rad:.2e}"
+        objective = f" {r.objective:.4e} |" if scored and r.objective is not None else " - |" if scored else ""
         lines.append(
             f"| {r.name} | {r.gains.kp:.4g} | {r.gains.ki:.4g} | {r.gains.kd:.4g} | {pulse(r.positive)} | "
-            f"{pulse(r.negative)} | {r.mse_rad2:.4e} | {r.objective:.4e} | {r.mse_improvement_percent:+.1f} | "
+            f"{pulse(r.negative)} | {r.mse_rad2:.4e} |{objective} {r.mse_improvement_percent:+.1f} | "
             f"{r.overshoot_improvement_percent:+.1f} |"
         )
     return "\n".join(lines)
