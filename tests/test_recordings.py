@@ -4,29 +4,22 @@ whole or marked incomplete, `cmd record` through the control thread to the main 
 
 from __future__ import annotations
 
-import functools
 import json
-import time
 
 import numpy as np
 import pytest
 
+from recording_desk import Desk, recorded_run
 from rig import run_cycles, sim_system
 from ufmd import messages
 from ufmd.bus_link import BusLink
 from ufmd.cli import main
-from ufmd.config import LoopConfig
-from ufmd.daemon import run_metadata
 from ufmd.ident.data import load
 from ufmd.link import Link
-from ufmd.recordings import (DATA_FILE, META_FILE, PARTIAL_SUFFIX, RUNS_DIR, RecordRequest, RunError, RunRecordings,
-                             find_run, list_runs)
+from ufmd.recordings import DATA_FILE, META_FILE, PARTIAL_SUFFIX, RUNS_DIR, RunError, find_run, list_runs
 from ufmd.store import Recorder
 from ufmd.telemetry import TelemetryRing
 from ufmd.telemetry_schema import FIELDS
-
-DEADLINE_S = 10.0
-
 
 def _push(ring: TelemetryRing, count: int) -> None:
     for _ in range(count):
@@ -65,44 +58,6 @@ def test_a_stop_after_the_ring_lapped_counts_the_lost_cycles_up_to_the_stop(tmp_
     _push(ring, 60)
     rows = recorder.rows(until_seq=30)  # every cycle before the stop already overwritten
     assert len(rows) == 0 and recorder.lost == 30
-
-
-class Desk:
-    """A loop on the simulated rig, its bus link with the bus's end in the test's hands, and the
-    recordings the main thread would serve, in a state directory under tmp_path."""
-
-    def __init__(self, tmp_path, capacity: int = 1 << 16, period_s: float = 0.01) -> None:
-        self.system = sim_system(running=False, loop=LoopConfig(period_s=period_s, telemetry_capacity=capacity))
-        self.loop = self.system.loop
-        self.state_dir = tmp_path / "state"
-        self.recordings = RunRecordings(self.state_dir / RUNS_DIR, self.loop.telemetry,
-                                        functools.partial(run_metadata, self.system))
-        ours, theirs = Link.pair()
-        self.bus_end = Link(theirs)
-        self.link = BusLink(self.loop, 16, None, self.recordings.submit)
-        self.link.attach(ours)
-        self.loop.slack = self.link.poll
-        self._ids = iter(range(1, 1000))
-
-    def record(self, action: str, label: str = "") -> dict:
-        """Ask as the bus would, serve it as the main thread does, and return the reply."""
-        arguments, requester = messages.parse_command_request("record", {"v": 1, "action": action, "label": label,
-                                                                         "requester": "tester"})
-        request_id = next(self._ids)
-        self.bus_end.send({"kind": "request", "id": request_id, **messages.command_request("record", arguments, requester)})
-        deadline = time.monotonic() + DEADLINE_S
-        while time.monotonic() < deadline:
-            self.loop.cycle()
-            self.recordings.serve()
-            message = self.bus_end.receive_nowait()
-            while message is not None:
-                if message["kind"] == "reply" and message["id"] == request_id:
-                    return message
-                message = self.bus_end.receive_nowait()
-        raise AssertionError(f"no reply to record {action} within {DEADLINE_S} s")
-
-    def close(self) -> None:
-        self.system.hal.close()
 
 
 @pytest.fixture
@@ -215,15 +170,7 @@ def test_a_malformed_record_request_is_refused_with_its_reason(message, reason):
 def recorded(tmp_path):
     """A state directory with one run of the bang-bang reference at 100 Hz: 802 cycles (the
     cycle that answers the start, 800, and the one that takes the stop)."""
-    desk = Desk(tmp_path)
-    try:
-        assert desk.record("start")["ok"]
-        desk.loop.arm_and_start()
-        run_cycles(desk.loop, 800)
-        stopped = desk.record("stop")
-    finally:
-        desk.close()
-    return desk.state_dir, find_run(desk.state_dir, stopped["run"]["id"])
+    return recorded_run(tmp_path, 800)
 
 
 def test_identify_reads_a_run_folder_and_its_exports_with_their_metadata(recorded, tmp_path, capsys):
