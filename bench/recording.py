@@ -25,7 +25,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from ufmd.client import Client, ClientError  # noqa: E402
-from ufmd.recordings import find_run  # noqa: E402
+from ufmd.run_files import find_run  # noqa: E402
 
 
 def free_port() -> int:

@@ -13,7 +13,8 @@ from ufmd.bus_link import BusLink
 from ufmd.config import LoopConfig
 from ufmd.daemon import run_metadata
 from ufmd.link import Link
-from ufmd.recordings import RUNS_DIR, Run, RunRecordings, find_run
+from ufmd.recordings import RunRecordings
+from ufmd.run_files import RUNS_DIR, Run, find_run
 
 DEADLINE_S = 10.0
 

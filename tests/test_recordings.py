@@ -16,7 +16,7 @@ from ufmd.bus_link import BusLink
 from ufmd.cli import main
 from ufmd.ident.data import load
 from ufmd.link import Link
-from ufmd.recordings import DATA_FILE, META_FILE, PARTIAL_SUFFIX, RUNS_DIR, RunError, find_run, list_runs
+from ufmd.run_files import DATA_FILE, META_FILE, PARTIAL_SUFFIX, RUNS_DIR, RunError, find_run, list_runs
 from ufmd.store import Recorder
 from ufmd.telemetry import TelemetryRing
 from ufmd.telemetry_schema import FIELDS

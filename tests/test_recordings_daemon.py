@@ -9,7 +9,7 @@ import subprocess
 import sys
 
 from daemon_process import REPO, running_daemon, wait_for
-from ufmd.recordings import find_run, list_runs
+from ufmd.run_files import find_run, list_runs
 
 DEADLINE_S = 30.0
 

@@ -13,7 +13,7 @@ from recording_desk import recorded_run
 from ufmd import metrics
 from ufmd.cli import main
 from ufmd.pid import HEURISTIC_GAINS, PAPER_FPA_GAINS, GainBounds, PidConfig, PidGains
-from ufmd.recordings import RunError
+from ufmd.run_files import RunError
 from ufmd.reference import ReferenceConfig, bang_bang
 from ufmd.report.analysis import amplitude_spectrum, analyse, bound_warnings, saturation_warnings
 from ufmd.report.figures import FIGURES

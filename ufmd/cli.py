@@ -25,7 +25,7 @@ USER_ERRORS = (
     ("ufmd.arx", "ModelError", "error"),
     ("ufmd.ident.data", "DataError", "error"),
     ("ufmd.output_folder", "OutputError", "error"),
-    ("ufmd.recordings", "RunError", "error"),
+    ("ufmd.run_files", "RunError", "error"),
     ("ufmd.hal", "HalError", "hardware error"),
 )
 

@@ -37,7 +37,8 @@ from ufmd.inbox import Inbox
 from ufmd.loop import ControlLoop, LoopStats, RealClock, Timebase, VirtualClock
 from ufmd.notify import Heartbeat, Notifier, watchdog_interval_s
 from ufmd.pid import Pid, PidGains
-from ufmd.recordings import RUNS_DIR, RunRecordings, column_facts
+from ufmd.recordings import RunRecordings
+from ufmd.run_files import RUNS_DIR, column_facts
 from ufmd.rt import ControlThread, RtReport
 from ufmd.safety import State, Supervisor
 from ufmd.store import IoWorker, LastEnd, LoadedGains, Recorder, StateDirInUse, StateStore, io_error_text

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from ufmd.config import DaemonConfig
-from ufmd.recordings import INPUT_FIELD, OUTPUT_FIELD, Run, RunError, find_run, list_runs, units_text
+from ufmd.run_files import INPUT_FIELD, OUTPUT_FIELD, Run, find_run, list_runs, units_text
 from ufmd.store import write_recording
 from ufmd.telemetry_schema import FIELDS
 

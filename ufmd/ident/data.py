@@ -28,7 +28,7 @@ from ufmd.arx import ArxModel
 from ufmd.ident.containers import read_mat, read_npz
 from ufmd.ident.metadata import FREQUENCY_NAMES, PERIOD_NAMES, DataError
 from ufmd.ident.tables import Table, read_csv, read_whitespace
-from ufmd.recordings import DATA_FILE as RUN_DATA_FILE
+from ufmd.run_files import DATA_FILE as RUN_DATA_FILE
 from ufmd.telemetry_schema import FIELDS
 
 Column = str | int

@@ -11,7 +11,7 @@ import numpy as np
 
 from ufmd import metrics
 from ufmd.pid import GainBounds, PidGains
-from ufmd.recordings import Run, RunError
+from ufmd.run_files import Run, RunError
 from ufmd.safety import State
 
 #: A reference that changes more often than this in a run is not piecewise constant (a sine, a

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from ufmd import metrics
 from ufmd.output_folder import staged
-from ufmd.recordings import find_run
+from ufmd.run_files import find_run
 from ufmd.report.analysis import RunAnalysis, analyse
 from ufmd.runs_command import state_dir_option
 from ufmd.tune.report import GainSetRow, gain_set_rows, markdown_table
