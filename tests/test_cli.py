@@ -143,7 +143,7 @@ def test_a_run_on_a_reference_without_segments_ends_with_its_summary(tmp_path):
 
 
 SUB_COMMANDS = ["run", "check-config", "model", "completion", "gains", "status", "cmd", "watch", "identify", "tune",
-                "sim-device"]
+                "runs", "report", "sim-device"]
 
 
 @pytest.mark.parametrize("command", SUB_COMMANDS)

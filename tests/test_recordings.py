@@ -186,6 +186,8 @@ def test_identify_reads_a_run_folder_and_its_exports_with_their_metadata(recorde
         assert record.loop == "closed", path
     text = (tmp_path / "run.csv").read_text()
     assert f"# run = {run.run_id}\n" in text and "# ts_s = 0.01\n" in text
+    assert main(["identify", str(run.path), "--methods", "ls", "--orders", "2"]) == 0
+    assert "u = u_volts [V], y = y_rad [rad], Ts = 0.01 s" in capsys.readouterr().out
 
 
 def test_runs_list_and_show_say_what_each_run_was(recorded, tmp_path, capsys):

@@ -35,7 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("data", type=Path, help="record: .csv, .mat (v4-v7.3), .npz, or whitespace text (.dat)")
+    parser.add_argument("data", type=Path, help="record: .csv, .mat (v4-v7.3), .npz, whitespace text (.dat), or a run folder (ufmd runs)")
     parser.add_argument("--ts", type=float, metavar="SECONDS", help="sampling period (default: from the file)")
     parser.add_argument("--input", type=parse_column, metavar="COL", help="input column: name or 0-based position")
     parser.add_argument("--output", type=parse_column, metavar="COL", help="output column: name or 0-based position")
