@@ -5,16 +5,18 @@ amplitude spectrum (where the flexible mode shows)."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 import matplotlib
 
 matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from ufmd.report.analysis import RunAnalysis, amplitude_spectrum  # noqa: E402
+from ufmd.report.analysis import RunAnalysis, Trace, amplitude_spectrum  # noqa: E402
 from ufmd.tune.figures import save  # noqa: E402
 
 FIGURES = ("angle.png", "error.png", "voltage.png", "accel.png", "accel_spectrum.png")
@@ -41,12 +43,16 @@ def _angle(runs: list[RunAnalysis]) -> Figure:
     return figure
 
 
-def _error(runs: list[RunAnalysis]) -> Figure:
-    figure, axes = _axes("Tracking error r - y", "error (rad)")
+def _over_time(runs: list[RunAnalysis], title: str, ylabel: str, signal: Callable[[Trace], np.ndarray]) -> Figure:
+    figure, axes = _axes(title, ylabel)
     for run in runs:
-        axes.plot(run.trace.t_s, run.trace.r_rad - run.trace.y_rad, linewidth=1, label=run.name)
+        axes.plot(run.trace.t_s, signal(run.trace), linewidth=1, label=run.name)
     axes.legend()
     return figure
+
+
+def _error(runs: list[RunAnalysis]) -> Figure:
+    return _over_time(runs, "Tracking error r - y", "error (rad)", lambda trace: trace.r_rad - trace.y_rad)
 
 
 def _voltage(runs: list[RunAnalysis]) -> Figure:
@@ -64,11 +70,7 @@ def _voltage(runs: list[RunAnalysis]) -> Figure:
 
 
 def _accel(runs: list[RunAnalysis]) -> Figure:
-    figure, axes = _axes("Tip acceleration", "acceleration (m/s²)")
-    for run in runs:
-        axes.plot(run.trace.t_s, run.trace.accel_mps2, linewidth=0.8, label=run.name)
-    axes.legend()
-    return figure
+    return _over_time(runs, "Tip acceleration", "acceleration (m/s²)", lambda trace: trace.accel_mps2)
 
 
 def _spectrum(runs: list[RunAnalysis]) -> Figure:
