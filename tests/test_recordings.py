@@ -154,7 +154,7 @@ def test_a_record_request_without_recordings_is_refused_with_the_reason(tmp_path
 
 
 @pytest.mark.parametrize("message, reason", [
-    (None, "record: expected a payload with at least 'action'"),
+    (None, "record: expected a payload with at least 'action' (start or stop)"),
     ({"v": 1}, "record: missing field action"),
     ({"v": 1, "action": "pause"}, "record: action = 'pause': expected one of start, stop"),
     ({"v": 1, "action": "start", "label": "x" * 200}, "label: expected a string of at most 128"),

@@ -151,34 +151,42 @@ def rejection(reason: str, **extra: Any) -> dict[str, Any]:
 
 COMMANDS = ("arm", "start", "disarm", "stop", "reset", "reference", "record")
 REFERENCE_FIELDS = {"kind", "amplitude_rad", "start_s", "period_s", "frequency_hz", "offset_rad"}
-RECORD_FIELDS = {"action", "label"}
-RECORD_ACTIONS = ("start", "stop")
-#: The commands that take arguments, and their fields.
-COMMAND_FIELDS = {"reference": REFERENCE_FIELDS, "record": RECORD_FIELDS}
-REQUIRED_FIELD = {"reference": "kind", "record": "action"}
 
 
 def parse_command_request(name: str, message: Mapping[str, Any] | None) -> tuple[dict[str, Any], str]:
-    """The command's arguments (reference fields for `reference`, the action and an optional
-    label for `record`) and the requester."""
+    """The command's arguments (reference fields for `reference`) and the requester."""
     if name not in COMMANDS:
         raise MessageError(f"unknown command {shown(name)}; known: {', '.join(COMMANDS)}")
-    fields = COMMAND_FIELDS.get(name, set())
+    if name == "record":
+        return parse_record_request(message)
     if message is None:
-        if name in REQUIRED_FIELD:
-            raise MessageError(f"{name}: expected a payload with at least '{REQUIRED_FIELD[name]}'")
+        if name == "reference":
+            raise MessageError("reference: expected a payload with at least 'kind'")
         return {}, ""
     _check_version(message)
-    _check_fields(message, {"v", "requester"} | fields)
-    arguments = {k: v for k, v in message.items() if k in fields}
-    if name in REQUIRED_FIELD and REQUIRED_FIELD[name] not in arguments:
-        raise MessageError(f"{name}: missing field {REQUIRED_FIELD[name]}")
-    if name == "record":
-        if arguments["action"] not in RECORD_ACTIONS:
-            raise MessageError(f"record: action = {shown(arguments['action'])}: expected one of "
-                               f"{', '.join(RECORD_ACTIONS)}")
-        arguments["label"] = _text(arguments, "label")
+    allowed = {"v", "requester"} | (REFERENCE_FIELDS if name == "reference" else set())
+    _check_fields(message, allowed)
+    arguments = {k: v for k, v in message.items() if k in REFERENCE_FIELDS}
+    if name == "reference" and "kind" not in arguments:
+        raise MessageError("reference: missing field kind")
     return arguments, _text(message, "requester")
+
+
+RECORD_FIELDS = {"v", "action", "label", "requester"}
+RECORD_ACTIONS = ("start", "stop")
+
+
+def parse_record_request(message: Mapping[str, Any] | None) -> tuple[dict[str, Any], str]:
+    """`cmd/record`: its action (start or stop) and label, and the requester."""
+    if message is None:
+        raise MessageError("record: expected a payload with at least 'action' (start or stop)")
+    _check_version(message)
+    _check_fields(message, RECORD_FIELDS)
+    if "action" not in message:
+        raise MessageError("record: missing field action")
+    if message["action"] not in RECORD_ACTIONS:
+        raise MessageError(f"record: action = {shown(message['action'])}: expected one of {', '.join(RECORD_ACTIONS)}")
+    return {"action": message["action"], "label": _text(message, "label")}, _text(message, "requester")
 
 
 def command_request(name: str, arguments: Mapping[str, Any], requester: str = "") -> dict[str, Any]:
