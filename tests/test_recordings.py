@@ -4,6 +4,7 @@ whole or marked incomplete, `cmd record` through the control thread to the main 
 
 from __future__ import annotations
 
+import errno
 import json
 
 import numpy as np
@@ -206,3 +207,33 @@ def test_runs_list_and_show_say_what_each_run_was(recorded, tmp_path, capsys):
         assert text in shown
     assert main(["runs", "show", "nosuchrun", "--state-dir", str(state_dir)]) == 2
     assert "no run 'nosuchrun'" in capsys.readouterr().err
+
+
+def test_a_disk_that_fails_mid_run_fails_the_run_with_the_reason_and_the_daemon_goes_on(desk, monkeypatch):
+    assert desk.record("start")["ok"]
+    run_cycles(desk.loop, 20)
+
+    def full(self, until_seq=None):
+        raise OSError(errno.ENOSPC, "No space left on device", str(self.path))
+
+    monkeypatch.setattr(Recorder, "drain", full)
+    desk.recordings.drain()
+    stopped = desk.record("stop")
+    assert not stopped["ok"] and "No space left on device" in stopped["detail"]
+    (run,) = list_runs(desk.state_dir)
+    assert not run.complete and run.meta["end"].startswith("failed: ") and "No space left" in run.meta["end"]
+    monkeypatch.undo()
+    assert desk.record("start")["ok"]  # the next run records again
+
+
+def test_a_runs_folder_that_cannot_be_made_refuses_the_start_with_the_reason(desk):
+    desk.state_dir.mkdir(parents=True)
+    (desk.state_dir / RUNS_DIR).write_text("not a folder")
+    started = desk.record("start")
+    assert not started["ok"] and started["detail"].startswith("not recording: ")
+
+
+def test_the_status_names_the_run_being_recorded(desk):
+    assert desk.recordings.status() == ""
+    started = desk.record("start")
+    assert desk.recordings.status() == f"run {started['run']['id']} from cycle {started['cycle']}"

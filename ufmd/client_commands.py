@@ -215,6 +215,8 @@ def _status(args: argparse.Namespace) -> int:
         if answer.get("gains_origin"):
             print(f"    {answer['gains_origin']}")
         print(f"  reference {answer['reference']}, cycle {answer['cycle']} at {answer['period_s'] * 1e3:g} ms")
+        if answer.get("recording"):
+            print(f"  recording {answer['recording']} (ufmd cmd record stop ends it)")
         print(f"  {loop['overruns']} overruns, {loop['missed_periods']} missed periods, {loop['misses']} cycles "
               "without a sample")
         print(f"  last second: wake p99 {_us(loop.get('wake_p99_us'))}, compute p99 {_us(loop.get('compute_p99_us'))}")

@@ -446,7 +446,10 @@ class _Housekeeping:
             self.recordings.serve()
 
     def snapshot(self) -> dict[str, Any]:
-        return status_snapshot(self.system, self.io, self.last_end, self.bus.starts if self.bus else 0)
+        snapshot = status_snapshot(self.system, self.io, self.last_end, self.bus.starts if self.bus else 0)
+        if self.recordings is not None:
+            snapshot["recording"] = self.recordings.status()
+        return snapshot
 
     def _restart_bus(self) -> None:
         now = time.monotonic()

@@ -188,6 +188,14 @@ class RunRecordings:
         if self.active is not None:
             self.active.drain()
 
+    def status(self) -> str:
+        """The run being recorded, for the daemon's status ("" when none)."""
+        active = self.active
+        if active is None:
+            return ""
+        failed = f", FAILED: {active.error}" if active.error else ""
+        return f"run {active.run_id} from cycle {active.meta['first_cycle']}{failed}"
+
     def close(self, end: str) -> None:
         """The daemon ends: the run being recorded ends with it, with how the daemon ended; a
         request still waiting is refused."""
