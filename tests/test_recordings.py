@@ -18,6 +18,7 @@ from ufmd.cli import main
 from ufmd.ident.data import load
 from ufmd.link import Link
 from ufmd.run_files import DATA_FILE, META_FILE, PARTIAL_SUFFIX, RUNS_DIR, RunError, find_run, list_runs
+from ufmd.recordings import fault_count
 from ufmd.store import Recorder
 from ufmd.telemetry import TelemetryRing
 from ufmd.telemetry_schema import FIELDS
@@ -237,3 +238,8 @@ def test_the_status_names_the_run_being_recorded(desk):
     assert desk.recordings.status() == ""
     started = desk.record("start")
     assert desk.recordings.status() == f"run {started['run']['id']} from cycle {started['cycle']}"
+
+
+def test_the_faults_of_a_run_are_counted_as_entries_into_fault():
+    assert fault_count(np.array([0, 2, 3, 3, 0, 2, 3])) == 2
+    assert fault_count(np.array([3, 3, 0])) == 1 and fault_count(np.array([], dtype=np.int8)) == 0

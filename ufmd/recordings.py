@@ -28,13 +28,11 @@ import numpy as np
 
 from ufmd.inbox import Command, Reply
 from ufmd.run_files import DATA_FILE, INPUT_FIELD, META_FILE, OUTPUT_FIELD, PARTIAL_SUFFIX, RUN_SCHEMA, units_text
+from ufmd.safety import State
 from ufmd.store import Recorder, fsync_directory, io_error_text, write_atomically
 from ufmd.telemetry_schema import FIELDS
 
 log = logging.getLogger("ufmd.recordings")
-
-STATE_FAULT = 3  # the `state` column's code of FAULT (ufmd.telemetry_schema)
-
 
 class RecordReply(Reply):
     """A recording request's reply: the run it started or finished, for the client."""
@@ -129,7 +127,7 @@ class Recording:
 
 def fault_count(state: np.ndarray) -> int:
     """How many times the loop went into FAULT in these cycles."""
-    faulted = np.asarray(state) == STATE_FAULT
+    faulted = np.asarray(state) == State.FAULT
     return int(np.count_nonzero(faulted[1:] & ~faulted[:-1]) + (1 if len(faulted) and faulted[0] else 0))
 
 
