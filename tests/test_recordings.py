@@ -243,3 +243,10 @@ def test_the_status_names_the_run_being_recorded(desk):
 def test_the_faults_of_a_run_are_counted_as_entries_into_fault():
     assert fault_count(np.array([0, 2, 3, 3, 0, 2, 3])) == 2
     assert fault_count(np.array([3, 3, 0])) == 1 and fault_count(np.array([], dtype=np.int8)) == 0
+
+
+def test_a_damaged_data_file_is_an_error_that_names_it(recorded):
+    _, run = recorded
+    run.data_path.write_bytes(run.data_path.read_bytes()[:100])
+    with pytest.raises(RunError, match=f"{run.data_path}: unreadable"):
+        run.columns()

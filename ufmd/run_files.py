@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import logging
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -76,9 +77,13 @@ class Run:
                            "written")
         try:
             with np.load(self.data_path, allow_pickle=False) as archive:
-                return {f.name: archive[f.name] for f in FIELDS if f.name in archive.files}
-        except (OSError, ValueError, KeyError) as exc:
+                columns = {f.name: archive[f.name] for f in FIELDS if f.name in archive.files}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
             raise RunError(f"{self.data_path}: unreadable ({type(exc).__name__}: {exc})") from None
+        missing = [f.name for f in FIELDS if f.name not in columns]
+        if missing:
+            raise RunError(f"{self.data_path}: no column(s) {', '.join(missing)}: not a run of this ufmd")
+        return columns
 
 
 def read_run(path: Path) -> Run:
