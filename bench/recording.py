@@ -25,7 +25,9 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from ufmd.client import Client, ClientError  # noqa: E402
-from ufmd.run_files import find_run  # noqa: E402
+from ufmd.run_files import Run, list_runs  # noqa: E402
+
+RUN_WRITTEN_S = 120.0  # how long the run's files may take to appear after the stop
 
 
 def free_port() -> int:
@@ -49,6 +51,17 @@ def wait_running(client_endpoint: str, daemon: subprocess.Popen, deadline_s: flo
     raise RuntimeError(f"the daemon did not run within {deadline_s} s")
 
 
+def written_run(state_dir: Path) -> Run:
+    """The run once its folder is whole (the stop's reply may have come first, in doubt)."""
+    end = time.monotonic() + RUN_WRITTEN_S
+    while time.monotonic() < end:
+        complete = [run for run in list_runs(state_dir) if run.complete]
+        if complete:
+            return complete[-1]
+        time.sleep(0.2)
+    raise RuntimeError(f"no complete run in {state_dir} within {RUN_WRITTEN_S:g} s of the stop")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--minutes", type=float, default=10.0)
@@ -66,31 +79,34 @@ def main() -> int:
                                   stdout=log, stderr=subprocess.STDOUT, cwd=REPO)
         try:
             wait_running(endpoint, daemon)
-            with Client(connect=(endpoint,), timeout_s=5.0) as client:
+            with Client(connect=(endpoint,), timeout_s=30.0) as client:
                 before = client.status()["loop"]
                 started = client.command("record", {"action": "start", "label": "bench/recording.py"})
                 assert started["ok"], started
                 time.sleep(args.minutes * 60.0)
+                asked_s = time.monotonic()
                 stopped = client.command("record", {"action": "stop"})
+                reply_s = time.monotonic() - asked_s
+                meta = written_run(state_dir).meta
                 after = client.status()["loop"]
-                assert stopped["ok"], stopped
                 client.command("stop")
             daemon.wait(60)
-            meta = find_run(state_dir, stopped["run"]["id"]).meta
         finally:
             if daemon.poll() is None:
                 daemon.kill()
                 daemon.wait()
             log.close()
-        grid = stopped["cycle"] - started["cycle"]
+        grid = round((meta["t_last_s"] - meta["t_first_s"]) / args.period_s) + 1
         skipped = after["missed_periods"] - before["missed_periods"]
         print(json.dumps({
-            "period_s": args.period_s, "minutes": args.minutes, "grid_cycles": grid,
-            "periods_skipped_about": skipped, "samples": meta["samples"], "lost": meta["lost"],
-            "overruns_about": after["overruns"] - before["overruns"],
+            "period_s": args.period_s, "minutes": args.minutes, "samples": meta["samples"], "lost": meta["lost"],
+            "grid_cycles_first_to_last_sample": grid, "periods_skipped_by_late_wakes": grid - meta["samples"] - meta["lost"],
+            "missed_periods_meanwhile_by_the_status": skipped, "overruns_meanwhile": after["overruns"] - before["overruns"],
+            "stop_reply_s": round(reply_s, 3), "stop_reply": stopped.get("detail") or stopped.get("reason"),
         }, indent=2))
-        print(f"{meta['samples']} samples kept, {meta['lost']} lost, of {grid} grid cycles between start and stop "
-              f"(about {skipped} periods skipped by late wakes)")
+        print(f"{meta['samples']} samples kept, {meta['lost']} lost; {grid} grid cycles from the first sample to the "
+              f"last, {grid - meta['samples'] - meta['lost']} of them skipped by late wakes (the status counts "
+              f"{skipped} missed periods meanwhile)")
         return 0 if meta["lost"] == 0 else 1
 
 

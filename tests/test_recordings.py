@@ -95,6 +95,7 @@ def test_record_start_and_stop_keep_exactly_the_cycles_between_them_with_the_met
     assert meta["reference"] == "bang-bang" and len(meta["config_sha256"]) == 64 and meta["ufmd_version"]
     assert meta["end"] == "stopped by request of tester" and meta["faults"] == 0
     assert meta["at_end"] == {"state": "RUNNING"}  # what changed while it recorded
+    assert (meta["t_first_s"], meta["t_last_s"]) == (columns["t_s"][0], columns["t_s"][-1])
     assert {c["name"]: c["unit"] for c in meta["columns"]} == {f.name: f.unit for f in FIELDS}
 
 

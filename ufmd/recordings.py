@@ -100,6 +100,8 @@ class Recording:
             columns = {f.name: rows[f.name] for f in FIELDS}
             self.meta.update({
                 "end": end, "ended_unix_s": time.time(), "samples": len(rows), "lost": self.recorder.lost,
+                "t_first_s": float(rows["t_s"][0]) if len(rows) else None,
+                "t_last_s": float(rows["t_s"][-1]) if len(rows) else None,
                 "faults": fault_count(columns["state"]),
                 "at_end": {k: v for k, v in metadata.items() if self.meta.get(k) != v},
             })
