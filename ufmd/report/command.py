@@ -53,8 +53,11 @@ def summary_text(analyses: list[RunAnalysis], rows: list[GainSetRow]) -> str:
              f"Over each run's last stretch of RUNNING; the first row ({analyses[0].name}) is the baseline.", "",
              markdown_table(rows, None, first="run"), ""]
     for analysis in analyses:
-        lines += [f"## {analysis.name}", "", f"reference {analysis.run.meta.get('reference', '?')}, "
-                  f"{len(analysis.trace.t_s)} samples at Ts = {analysis.trace.period_s:g} s", "", "```",
+        meta = analysis.run.meta
+        lines += [f"## {analysis.name}", "", f"reference {meta.get('reference', '?')}, {len(analysis.trace.t_s)} samples "
+                  f"RUNNING at Ts = {analysis.trace.period_s:g} s; recorded {meta.get('started_utc', '?')} to "
+                  f"{meta.get('ended_utc', '?')} on the {meta.get('rig', '?')} rig (model {meta.get('model') or '-'}), "
+                  f"ended: {meta.get('end', '?')}", "", "```",
                   metrics.format_summary(analysis.summary), "```", ""]
         lines += [f"- warning: {w}" for w in analysis.warnings] + ([""] if analysis.warnings else [])
     return "\n".join(lines)
