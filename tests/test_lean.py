@@ -14,7 +14,7 @@ from pathlib import Path
 from daemon_process import REPO, free_port, running_daemon
 from ufmd.pid import PidGains
 
-OFFLINE = ("numba", "llvmlite", "matplotlib", "scipy.signal", "scipy.stats", "ufmd.ident", "ufmd.tune")
+OFFLINE = ("numba", "llvmlite", "matplotlib", "scipy.signal", "scipy.stats", "ufmd.ident", "ufmd.tune", "ufmd.report")
 OFFLINE_LIBRARIES = ("llvmlite", "numba", "matplotlib", "scipy/signal", "scipy/stats")
 
 
