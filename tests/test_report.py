@@ -9,11 +9,13 @@ import json
 import numpy as np
 import pytest
 
-from recording_desk import recorded_run
+from recording_desk import Desk, recorded_run
+from rig import run_cycles
 from ufmd import metrics
 from ufmd.cli import main
+from ufmd.inbox import SetGains
 from ufmd.pid import HEURISTIC_GAINS, PAPER_FPA_GAINS, GainBounds, PidConfig, PidGains
-from ufmd.run_files import RunError
+from ufmd.run_files import RunError, find_run
 from ufmd.reference import ReferenceConfig, bang_bang
 from ufmd.report.analysis import amplitude_spectrum, analyse, bound_warnings, saturation_warnings
 from ufmd.report.figures import FIGURES
@@ -112,3 +114,21 @@ def test_the_spectrum_shows_a_sine_at_its_frequency_and_amplitude():
     frequency, amplitude = amplitude_spectrum(2.0 * np.sin(2 * np.pi * 50.0 * t) + 1.0, 0.001)
     assert frequency[np.argmax(amplitude)] == pytest.approx(50.0, abs=0.3)
     assert amplitude.max() == pytest.approx(2.0, rel=0.02)
+
+
+def test_gains_changed_within_the_run_are_said_and_the_table_names_the_last(tmp_path):
+    desk = Desk(tmp_path)
+    try:
+        assert desk.record("start")["ok"]
+        desk.loop.arm_and_start()
+        run_cycles(desk.loop, 300)
+        desk.loop.inbox.put(SetGains(HEURISTIC_GAINS))
+        run_cycles(desk.loop, 300)
+        stopped = desk.record("stop")
+    finally:
+        desk.close()
+    run = find_run(desk.state_dir, stopped["run"]["id"])
+    assert run.meta["at_end"]["gains"] == {"kp": 3.0, "ki": 3.0, "kd": 0.8}
+    analysis = analyse(run, DEFAULT_TUNING_BOUNDS)
+    assert analysis.gains == HEURISTIC_GAINS
+    assert any("the gains changed while it ran (revisions 0, 1)" in w for w in analysis.warnings)
