@@ -21,7 +21,7 @@ Keys, under the prefix (default `ufm/<rig_id>`):
     gains/set       queryable: a request to set them (a separate key, so that an access-control
                     list can let viewers read the gains and only operators set them)
     gains/reset     queryable: a request to go back to the configured gains (judged as a set)
-    cmd/<name>      queryable: arm, start, disarm, stop, reset, reference, experiment
+    cmd/<name>      queryable: arm, start, disarm, stop, reset, reference, experiment, record
     alive           liveliness token
 """
 
@@ -407,7 +407,7 @@ class Bus:
             if raw is not None:
                 message, fmt = messages.decode(raw, self.config.max_payload_bytes)
             arguments, requester = messages.parse_command_request(name, message)
-            request = messages.command_request(name, arguments)
+            request = messages.command_request(name, arguments, requester)
             if name == "experiment":
                 self._judge_experiment(ExperimentConfig(**request["experiment"]))
         except MessageError as exc:
@@ -489,6 +489,8 @@ class Bus:
             self.counters.gains_accepted += 1
         else:
             body = messages.command_reply(ok, reply["detail"], reply["cycle"], reply["state"])
+            if "run" in reply:  # a recording's: the run it started or finished
+                body["run"] = reply["run"]
             if not ok:
                 body["reason"] = reply["detail"]
                 if pending.gains is not None:

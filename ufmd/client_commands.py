@@ -12,7 +12,7 @@ from typing import Any
 from ufmd.bus_config import DEFAULT_ENDPOINT
 from ufmd.client import AccessDenied, Client, ClientError, TelemetryTally
 from ufmd.columns import fit, width_of
-from ufmd.messages import COMMANDS, REFERENCE_FIELDS
+from ufmd.messages import COMMANDS, RECORD_ACTIONS, REFERENCE_FIELDS
 from ufmd.options import add_experiment_options, endpoint, experiment_fields, positive_number
 from ufmd.pid import PidGains
 from ufmd.reference import ExperimentConfig, ReferenceConfig
@@ -34,6 +34,8 @@ commands:
   reference  a new reference (--kind and its parameters), from its time zero
   experiment an identification experiment (--kind and its parameters), from
              now if running, else from the next start; --kind none ends it
+  record     start or stop recording a run into the state directory
+             (record start [--label TEXT], record stop; ufmd runs lists them)
 
 reference kinds: bang-bang, step (--amplitude-rad, --start-s), square
 (--amplitude-rad, --start-s, --period-s, --offset-rad), sine (--amplitude-rad,
@@ -89,6 +91,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                          formatter_class=argparse.RawDescriptionHelpFormatter,
                          description="Send a command to the daemon; it answers with what it did.")
     cmd.add_argument("name", choices=COMMANDS, metavar="COMMAND", help=", ".join(COMMANDS))
+    cmd.add_argument("action", nargs="?", choices=RECORD_ACTIONS, metavar="start|stop", help="for record")
+    cmd.add_argument("--label", help="for record start: a note kept with the run")
     kinds = tuple(dict.fromkeys(ReferenceConfig.KINDS + ExperimentConfig.KINDS))
     cmd.add_argument("--kind", choices=kinds,
                      help="for reference: the waveform; for experiment: the excitation (see below)")
@@ -222,6 +226,8 @@ def _status(args: argparse.Namespace) -> int:
         print(f"  reference {answer['reference']}, cycle {answer['cycle']} at {answer['period_s'] * 1e3:g} ms")
         if answer.get("experiment"):
             print(f"  experiment {answer['experiment']}")
+        if answer.get("recording"):
+            print(f"  recording {answer['recording']} (ufmd cmd record stop ends it)")
         print(f"  {loop['overruns']} overruns, {loop['missed_periods']} missed periods, {loop['misses']} cycles "
               f"without a sample ({loop['late_samples']} answered late)")
         print(f"  last second: wake p99 {_us(loop.get('wake_p99_us'))}, compute p99 {_us(loop.get('compute_p99_us'))}")
@@ -235,9 +241,20 @@ def _us(value: float | None) -> str:
     return "-" if value is None else f"{value:.1f} us"
 
 
+def _usage(text: str) -> int:
+    print(f"ufmd cmd: error: {text} (see ufmd cmd --help)", file=sys.stderr)
+    return EXIT_USAGE
+
+
 def _cmd(args: argparse.Namespace) -> int:
     given = {k: getattr(args, k) for k in REFERENCE_FIELDS if getattr(args, k) is not None}
     arguments = {**given, **experiment_fields(args)}  # the daemon names any that the command does not take
+    if args.name == "record":
+        if args.action is None:
+            return _usage("record needs start or stop, e.g. ufmd cmd record start")
+        arguments = {"action": args.action, **({"label": args.label} if args.label else {})}
+    elif args.action is not None or args.label is not None:
+        return _usage(f"{args.name}: start, stop and --label are for record only")
     code, answer = _answer(args, lambda c: c.command(args.name, arguments))
     if answer and not args.json:
         text = answer.get("detail") or answer.get("reason", "")

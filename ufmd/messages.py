@@ -150,7 +150,7 @@ def rejection(reason: str, **extra: Any) -> dict[str, Any]:
 
 # -- commands -----------------------------------------------------------------------------------
 
-COMMANDS = ("arm", "start", "disarm", "stop", "reset", "reference", "experiment")
+COMMANDS = ("arm", "start", "disarm", "stop", "reset", "reference", "experiment", "record")
 REFERENCE_FIELDS = {"kind", "amplitude_rad", "start_s", "period_s", "frequency_hz", "offset_rad"}
 EXPERIMENT_FIELDS = {f.name for f in dataclasses.fields(ExperimentConfig)}
 #: The commands that take arguments: the fields they may have (`kind` they must) and what they make.
@@ -163,6 +163,8 @@ def parse_command_request(name: str, message: Mapping[str, Any] | None) -> tuple
     """The command's arguments (the fields of `reference` and `experiment`) and the requester."""
     if name not in COMMANDS:
         raise MessageError(f"unknown command {shown(name)}; known: {', '.join(COMMANDS)}")
+    if name == "record":
+        return parse_record_request(message)
     fields = ARGUMENTS[name][0] if name in ARGUMENTS else set()
     if message is None:
         if fields:
@@ -176,12 +178,32 @@ def parse_command_request(name: str, message: Mapping[str, Any] | None) -> tuple
     return arguments, _text(message, "requester")
 
 
-def command_request(name: str, arguments: Mapping[str, Any]) -> dict[str, Any]:
+RECORD_FIELDS = {"v", "action", "label", "requester"}
+RECORD_ACTIONS = ("start", "stop")
+
+
+def parse_record_request(message: Mapping[str, Any] | None) -> tuple[dict[str, Any], str]:
+    """`cmd/record`: its action (start or stop) and label, and the requester."""
+    if message is None:
+        raise MessageError("record: expected a payload with at least 'action' (start or stop)")
+    _check_version(message)
+    _check_fields(message, RECORD_FIELDS)
+    if "action" not in message:
+        raise MessageError("record: missing field action")
+    if message["action"] not in RECORD_ACTIONS:
+        raise MessageError(f"record: action = {shown(message['action'])}: expected one of {', '.join(RECORD_ACTIONS)}")
+    return {"action": message["action"], "label": _text(message, "label")}, _text(message, "requester")
+
+
+def command_request(name: str, arguments: Mapping[str, Any], requester: str = "") -> dict[str, Any]:
     """What the bus passes to the control loop for a command: its name and, for `reference` and
     `experiment`, the arguments as the ReferenceConfig or ExperimentConfig they make holds them
     (floats: an integer of JSON may be too large for msgpack); whether the reference or the
     excitation fits the rig's output and angle limits is judged after (the bus predicts an
-    experiment on the twin; the loop, the one place that knows the active limits, judges both)."""
+    experiment on the twin; the loop, the one place that knows the active limits, judges both).
+    A recording request carries its requester, whom the run's metadata names."""
+    if name == "record":
+        return {"command": name, "record": {**arguments, "requester": requester}}
     if name not in ARGUMENTS:
         return {"command": name}
     try:
