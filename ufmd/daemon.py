@@ -57,6 +57,9 @@ class RunOptions:
     gains_from: str = ""  # the options that gave the gains (--gains FILE, --kp...); "": configured or persisted
     record_path: Path | None = None  # the run's telemetry, as CSV
     autostart: bool = False  # arm and start at once (as [daemon] autostart, after a clean last end only)
+    #: Called with the running system on the main thread at each status interval and once after
+    #: the loop ended, in a real-time run (ufmd soak's checks and fault injection).
+    watch: Callable[[System], None] | None = None
 
 
 @dataclass
@@ -194,7 +197,8 @@ def _run_real_time(config: Config, options: RunOptions, stop: StopRequest, out: 
         # Every part is up: the HAL open, the bus serving, the loop running under its real-time
         # set-up: only now READY=1.
         notifier.ready(_notify_status(loop, system.rt_report))
-        _supervise(system, control, notifier, out, _Housekeeping(system, bus, link, recorder, io, last_end))
+        housekeeping = _Housekeeping(system, bus, link, recorder, io, last_end, options.watch)
+        _supervise(system, control, notifier, out, housekeeping)
     except BaseException as exc:
         error = f"{type(exc).__name__}: {exc}"
         raise
@@ -324,8 +328,8 @@ def start_bus(
     """Start the bus process on the system's shared ring (with `status`, the daemon's first status
     snapshot; `configured`, the gains `ufmd gains reset` returns to, if not the active ones; and
     where the active ones came from), and make its link the loop's slack task."""
-    config, loop = system.config, system.loop
-    link = BusLink(loop, config.bus.requests_per_cycle, io.save_gains if io is not None else None)
+    config = system.config
+    link = bus_link(system, io)
     setup = {
         "config": config_mod.to_data(config), "source": config.source,
         "state_dir": config.daemon.state_dir if store is not None else "",
@@ -336,8 +340,15 @@ def start_bus(
     }
     bus = BusProcess(setup, system.shared_ring, store.lock_fd if store is not None else -1)  # type: ignore[arg-type]
     link.attach(bus.start())
-    loop.slack = link.poll
     return bus, link
+
+
+def bus_link(system: System, io: IoWorker | None) -> BusLink:
+    """The loop's end of the bus, made its slack task; attached to a bus process by `start_bus`,
+    or to an in-process peer by a virtual-time soak (ufmd.soak)."""
+    link = BusLink(system.loop, system.config.bus.requests_per_cycle, io.save_gains if io is not None else None)
+    system.loop.slack = link.poll
+    return link
 
 
 def status_snapshot(system: System, io: IoWorker | None, last_end: LastEnd, bus_starts: int) -> dict[str, Any]:
@@ -389,6 +400,7 @@ class _Housekeeping:
     recorder: Recorder | None
     io: IoWorker | None
     last_end: LastEnd
+    watch: Callable[[System], None] | None = None
     _bus_restart_at: float = 0.0
 
     def __call__(self) -> None:
@@ -398,6 +410,8 @@ class _Housekeeping:
             if not self.bus.alive():
                 self._restart_bus()
             self.link.send_status(self.snapshot())
+        if self.watch is not None:
+            self.watch(self.system)
 
     def snapshot(self) -> dict[str, Any]:
         return status_snapshot(self.system, self.io, self.last_end, self.bus.starts if self.bus else 0)
