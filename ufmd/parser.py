@@ -62,6 +62,7 @@ SUBCOMMANDS: dict[str, Subcommand] = {
     "identify": Subcommand("ufmd.ident.command", "identify ARX models of a recorded run (LS, CSA, FPA)"),
     "tune": Subcommand("ufmd.tune.command", "tune PID gains on an ARX model (FPA or CSA)"),
     "sim-device": Subcommand("hal_sim.device_command", "run an emulated DAQ board (serial pty or CAN)"),
+    "soak": Subcommand("ufmd.soak.command", "soak the daemon on the simulated rig and check its invariants"),
 }
 
 
