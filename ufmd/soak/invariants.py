@@ -193,7 +193,7 @@ class InvariantChecker:
                           f"gains revision {change.before} -> {change.after} at cycle {change.cycle} "
                           "not matched by accepted gain sets applied in that cycle")
         for revision, cycle in list(self._gains.items()):
-            if revision <= self._revision and (final or cycle < overdue):
+            if final or cycle < overdue:
                 del self._gains[revision]
                 self._violate("accepted gains not applied", -1, math.nan,
                               f"revision {revision}, accepted for cycle {cycle}, not the rows' at that cycle")
