@@ -134,10 +134,10 @@ class Report:
 
     @property
     def failed(self) -> bool:
-        """Any invariant violated, a false fault, a must-fault injection undetected, or a
-        request that had to be refused accepted."""
+        """Any invariant violated, a false fault, a must-fault injection undetected, a request
+        that had to be refused accepted, or one never answered."""
         return bool(self.checker.violations or self.faults.false or self.faults.undetected
-                    or self.requests.invalid_accepted)
+                    or self.requests.invalid_accepted or self.requests.unanswered)
 
     def text(self) -> str:
         lp, f, r, c = self.loop, self.faults, self.requests, self.checker
@@ -150,7 +150,8 @@ class Report:
             *(f"  {v.line()}" for v in c.first),
             f"faults: {f.injected} injected, {f.detected} detected, {f.undetected} undetected that must fault, "
             f"{f.false} false",
-            "  " + ", ".join(f"{k} {n}/{d}" for k, (n, d) in sorted(f.by_kind.items())) + " (injected/detected)",
+            *([("  " + ", ".join(f"{k} {n}/{d}" for k, (n, d) in sorted(f.by_kind.items())) + " (injected/detected)")]
+              if f.by_kind else []),
             *(f"  false fault at t = {t:.3f} s" for t in f.false_at_s),
             f"requests: {r.accepted} accepted, {r.rejected} rejected (expected {r.expected_accepted} and "
             f"{r.expected_rejected}); {r.invalid_accepted} invalid accepted, {r.valid_refused} valid refused, "

@@ -24,6 +24,11 @@ from ufmd.safety import State
 MAX_AMPLITUDE_RAD = 0.3
 #: A reference that leaves the hub angle limits less their margin: the loop must refuse it.
 OUT_OF_LIMITS_RAD = 1.45
+#: An arm after a fault may be reset and started again once at rest within this of 0, moving
+#: less than the drift in a second (one driven off while its encoder was stuck drifts back
+#: slowly, and a start from far away drives the motor hard enough to saturate the accelerometer).
+REST_ANGLE_RAD = 0.5
+REST_DRIFT_RAD = 0.05
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,8 @@ from ufmd.safety import State
 from ufmd.soak.invariants import InvariantChecker, OutputLimits
 from ufmd.soak.report import LoopFigures, MemorySamples, Report, RequestTally, resident_bytes
 from ufmd.soak.scenario import (
+    REST_ANGLE_RAD,
+    REST_DRIFT_RAD,
     FaultDriver,
     Request,
     command_request,
@@ -37,8 +39,6 @@ from ufmd.soak.scenario import (
 )
 
 CHECK_EVERY = 4096  # cycles between two readings of the ring: far fewer than it holds
-REST_ANGLE_RAD = 0.5  # an arm at rest within this of 0 ...
-REST_DRIFT_RAD = 0.05  # ... moving less than this in a second may be reset and started again
 
 
 def soak_config(config: Config) -> Config:
@@ -212,8 +212,7 @@ class VirtualSoak:
 
     def _arm_at_rest(self, most_s: float = 300.0) -> Iterator[int]:
         """Wait, as an operator would before a reset, until the arm is at rest near the middle of
-        its range (one driven off while its encoder was stuck drifts back slowly, and a start
-        from far away drives the motor hard enough to saturate the accelerometer)."""
+        its range (ufmd.soak.scenario.REST_ANGLE_RAD says why)."""
         second = round(1.0 / self.loop.period_s)
         for _ in range(round(most_s)):
             before = self.loop.last_y
