@@ -24,7 +24,7 @@ from __future__ import annotations
 import collections
 import math
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import Callable, Mapping
 
 import numpy as np
 
@@ -167,36 +167,35 @@ class InvariantChecker:
 
     def _match(self, last_cycle: int, final: bool = False) -> None:
         """Explain what can be explained; what waited too long (or is left at the end) violates."""
-        overdue = last_cycle - self.match_lag_cycles
-        while self._transitions:
-            change = self._transitions[0]
-            if self._explain_transition(change):
-                continue
-            if not (final or change.cycle < overdue):
-                break
-            self._transitions.popleft()
-            self._violate("state change nobody asked for", change.seq, change.t_s,
-                          f"{State(change.before).name} -> {State(change.after).name} at cycle {change.cycle} "
-                          "with no accepted command for it")
-        while self._commands and (final or self._commands[0][0] < overdue):
+        overdue = None if final else last_cycle - self.match_lag_cycles
+        self._settle(self._transitions, self._explain_transition, overdue, "state change nobody asked for",
+                     lambda c: f"{State(c.before).name} -> {State(c.after).name} at cycle {c.cycle} "
+                               "with no accepted command for it")
+        while self._commands and (overdue is None or self._commands[0][0] < overdue):
             cycle, name = self._commands.popleft()  # a command whose change a fault in its cycle overtook
             if name == "reset":  # the fault latched again at once: an onset the rows cannot show
                 self.fault_onsets.append((cycle, cycle * self.limits.period_s))
-        while self._revisions:
-            change = self._revisions[0]
-            if self._explain_revision(change):
-                continue
-            if not (final or change.cycle < overdue):
-                break
-            self._revisions.popleft()
-            self._violate("gains change nobody asked for", change.seq, change.t_s,
-                          f"gains revision {change.before} -> {change.after} at cycle {change.cycle} "
-                          "not matched by accepted gain sets applied in that cycle")
+        self._settle(self._revisions, self._explain_revision, overdue, "gains change nobody asked for",
+                     lambda c: f"gains revision {c.before} -> {c.after} at cycle {c.cycle} not matched by "
+                               "accepted gain sets applied in that cycle")
         for revision, cycle in list(self._gains.items()):
-            if final or cycle < overdue:
+            if overdue is None or cycle < overdue:
                 del self._gains[revision]
                 self._violate("accepted gains not applied", -1, math.nan,
                               f"revision {revision}, accepted for cycle {cycle}, not the rows' at that cycle")
+
+    def _settle(self, changes: collections.deque[_Change], explain: Callable[[_Change], bool], overdue: int | None,
+                kind: str, describe: Callable[[_Change], str]) -> None:
+        """Take the changes `explain` explains off the front of `changes`; one it cannot, once
+        overdue (or at the end: `overdue` None), is a violation."""
+        while changes:
+            change = changes[0]
+            if explain(change):
+                continue
+            if overdue is not None and change.cycle >= overdue:
+                return
+            changes.popleft()
+            self._violate(kind, change.seq, change.t_s, describe(change))
 
     def _explain_transition(self, change: _Change) -> bool:
         """Whether accepted commands applied after the row before it, up to its cycle, lead to
