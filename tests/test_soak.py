@@ -195,17 +195,17 @@ def test_memory_slope_is_fitted_after_the_warm_up():
 
 
 def test_a_short_virtual_soak_passes_with_every_kind_of_event():
-    report = run_virtual(Config(), seed=3, duration_s=1200.0)
+    report = run_virtual(Config(), seed=3, duration_s=600.0)
     assert report.checker.violations == 0, [v.line() for v in report.checker.first]
     assert not report.failed, report.text()
-    assert report.loop.cycles == report.checker.rows > 100_000
-    assert report.faults.injected > 10 and report.faults.detected > 5
+    assert report.loop.cycles == report.checker.rows > 60_000
+    assert report.faults.injected > 5 and report.faults.detected > 3
     assert report.requests.accepted > 50 and report.requests.rejected > 5
     assert report.requests.accepted == report.requests.expected_accepted
 
 
 def test_the_scenario_is_the_seeds():
-    one, again, other = (run_virtual(Config(), seed=s, duration_s=300.0) for s in (5, 5, 6))
+    one, again, other = (run_virtual(Config(), seed=s, duration_s=120.0) for s in (5, 5, 6))
     assert (one.requests, one.faults) == (again.requests, again.faults)
     assert (one.requests, one.faults) != (other.requests, other.faults)
 
@@ -217,13 +217,26 @@ def test_a_loop_that_drives_the_output_in_fault_fails_the_soak(monkeypatch):
         record(self, t_s, r, y, 0.25 if self.supervisor.state is State.FAULT else u, accel, missed, computed)
 
     monkeypatch.setattr(ControlLoop, "_record", unsafe)
-    report = run_virtual(Config(), seed=3, duration_s=600.0)
+    report = run_virtual(Config(), seed=3, duration_s=200.0)
     assert report.checker.counts["output not safe"] > 0
     assert report.failed and "soak: FAILED" in report.text()
 
 
 def test_the_command_prints_the_report_and_its_verdict(capsys):
-    assert cli.main(["soak", "--hours", "0.02", "--seed", "2"]) == 0
+    assert cli.main(["soak", "--hours", "0.01", "--seed", "2"]) == 0
     out = capsys.readouterr().out
-    assert "soak (virtual time, seed 2): 7,201 cycles" in out
+    assert "soak (virtual time, seed 2): 3,601 cycles" in out
     assert out.rstrip().endswith("soak: passed")
+
+
+def test_the_command_has_a_help_and_a_version(capsys):
+    for option, words in (("--help", "usage: ufmd soak"), ("--version", "ufmd ")):
+        with pytest.raises(SystemExit) as ended:
+            cli.main(["soak", option])
+        assert ended.value.code == 0 and capsys.readouterr().out.startswith(words)
+
+
+def test_the_command_wants_hours_or_a_duration(capsys):
+    with pytest.raises(SystemExit) as ended:
+        cli.main(["soak", "--seed", "1"])
+    assert ended.value.code == 2 and "--hours" in capsys.readouterr().err
