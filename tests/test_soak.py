@@ -5,15 +5,20 @@ out)."""
 
 from __future__ import annotations
 
+import json
 import math
+import random
 
 import numpy as np
 import pytest
 
-from ufmd import cli
+from ufmd import cli, messages
+from ufmd.bus_config import Keys
 from ufmd.config import Config
 from ufmd.loop import ControlLoop
+from ufmd.pid import GainBounds
 from ufmd.safety import State
+from ufmd.soak.clients import Operator
 from ufmd.soak.invariants import InvariantChecker, OutputLimits
 from ufmd.soak.report import MemorySamples
 from ufmd.soak.scenario import FAULT_KINDS, Injection, tally_faults
@@ -240,3 +245,56 @@ def test_the_command_wants_hours_or_a_duration(capsys):
     with pytest.raises(SystemExit) as ended:
         cli.main(["soak", "--seed", "1"])
     assert ended.value.code == 2 and "--hours" in capsys.readouterr().err
+
+
+class FakeDaemon:
+    """What the client process's operator talks to: gains taken if valid, commands as the
+    supervisor allows them."""
+
+    keys = Keys("ufm/rig1")
+
+    def __init__(self, state: State) -> None:
+        self.state = state
+        self.revision = 0
+        self.asked: list[str] = []
+
+    def ask(self, key: str, payload: bytes) -> dict:
+        message, _ = messages.decode(payload, 1 << 16)
+        self.asked.append(key.rsplit("/", 1)[-1])
+        if key == self.keys.gains_set:
+            try:
+                messages.parse_gains_request(message, GainBounds())
+            except messages.MessageError as exc:
+                return {"ok": False, "reason": str(exc)}
+            self.revision += 1
+            return {"ok": True, "revision": self.revision, "cycle": 100 + self.revision}
+        name = key.rsplit("/", 1)[-1]
+        target = {"reset": (State.FAULT, State.IDLE), "arm": (State.IDLE, State.ARMED),
+                  "start": (State.ARMED, State.RUNNING)}[name]
+        if self.state is not target[0]:
+            return {"ok": False, "reason": "not allowed"}
+        self.state = target[1]
+        return {"ok": True, "cycle": 500}
+
+    def status(self) -> dict:
+        return {"state": self.state.name}
+
+
+def test_the_client_process_reports_what_was_accepted_and_resets_only_an_arm_at_rest(capsys):
+    daemon = FakeDaemon(State.FAULT)
+    operator = Operator(daemon, random.Random(1), GainBounds())  # type: ignore[arg-type]
+    for _ in range(20):
+        operator.push_gains()
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert operator.tally.accepted == daemon.revision == len(lines) > 10
+    assert operator.tally.rejected == 20 - daemon.revision and operator.tally.invalid_accepted == 0
+    assert lines[0] == {"accepted": "gains", "revision": 1, "cycle": 101}
+    operator.telemetry.last = {"y": [1.2]}
+    operator.keep_running()
+    operator.keep_running()
+    assert daemon.state is State.FAULT and "reset" not in daemon.asked  # far from the middle
+    operator.telemetry.last = {"y": [0.1]}
+    operator.keep_running()
+    operator.keep_running()
+    assert daemon.state is State.RUNNING and daemon.asked[-3:] == ["reset", "arm", "start"]
+    assert [json.loads(line)["accepted"] for line in capsys.readouterr().out.splitlines()] == ["reset", "arm", "start"]

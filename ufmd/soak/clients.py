@@ -103,20 +103,28 @@ class Operator:
             self.send(command_request("start", state))
 
 
-def visit(connect: str, prefix: str) -> None:
-    """A client that attaches, asks for the status and leaves."""
-    with Client((connect,), prefix, timeout_s=5.0) as visitor:
-        visitor.status()
+def visit(connect: str, prefix: str) -> str:
+    """A client that attaches, asks for the status and leaves; what went wrong, or ""."""
+    try:
+        with Client((connect,), prefix, timeout_s=5.0) as visitor:
+            visitor.status()
+    except ClientError as exc:
+        return f"visit: {exc}"
+    return ""
 
 
 def _connected(connect: str, prefix: str) -> Client:
+    """A session, once the daemon answers on it."""
     deadline = time.monotonic() + CONNECT_WITHIN_S
     while True:
+        client = None
         try:
             client = Client((connect,), prefix, timeout_s=5.0)
             client.status()
             return client
         except ClientError:
+            if client is not None:
+                client.close()
             if time.monotonic() > deadline:
                 raise
             time.sleep(0.2)
@@ -149,10 +157,12 @@ def main(argv: list[str] | None = None) -> int:
                 operator.send(reference_request(rng, valid=rng.random() >= 0.2))
             if now >= next_visit:
                 next_visit = now + VISIT_PERIOD_S
-                visit(args.connect, args.prefix)
-                visits += 1
+                problem = visit(args.connect, args.prefix)
+                visits += not problem
+                if problem and len(operator.errors) < 5:
+                    operator.errors.append(problem)
             if now >= next_gains:
-                next_gains += GAINS_PERIOD_S
+                next_gains = max(next_gains + GAINS_PERIOD_S, now)  # no burst after a slow visit
                 operator.push_gains()
             time.sleep(max(0.0, min(next_gains, next_status) - time.monotonic()))
     finally:
