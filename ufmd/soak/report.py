@@ -139,6 +139,11 @@ class Report:
         return bool(self.checker.violations or self.faults.false or self.faults.undetected
                     or self.requests.invalid_accepted or self.requests.unanswered)
 
+    def _slope(self) -> str:
+        if math.isnan(self.slope_mib_per_h):
+            return "slope not measured (too few samples after the warm-up: run longer)"
+        return f"slope {self.slope_mib_per_h:+.3f} MiB/h after the first {WARM_UP_FRACTION:.0%} of the run"
+
     def text(self) -> str:
         lp, f, r, c = self.loop, self.faults, self.requests, self.checker
         rate = lp.cycles / lp.wall_s if lp.wall_s > 0 else math.nan
@@ -165,8 +170,8 @@ class Report:
         lines += [
             f"loop: {lp.overruns} overruns, {lp.missed_periods} missed periods, {lp.late_wakes} late wakes, "
             f"{lp.misses} cycles without a sample",
-            f"memory: resident {self.resident_mib:.1f} MiB at the end, slope {self.slope_mib_per_h:+.3f} MiB/h after the "
-            f"first {WARM_UP_FRACTION:.0%} of the run; {self.major_faults} major page faults after the start",
+            f"memory: resident {self.resident_mib:.1f} MiB at the end, {self._slope()}; "
+            f"{self.major_faults} major page faults after the start",
             *self.notes,
             f"soak: {'FAILED' if self.failed else 'passed'}",
         ]

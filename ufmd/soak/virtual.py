@@ -38,7 +38,7 @@ from ufmd.soak.scenario import (
     tally_faults,
 )
 
-CHECK_EVERY = 4096  # cycles between two readings of the ring: far fewer than it holds
+CHECK_EVERY = 4096  # cycles between two readings of the ring, at most: far fewer than it holds
 
 
 def soak_config(config: Config) -> Config:
@@ -145,7 +145,8 @@ class VirtualSoak:
         self.memory = MemorySamples()
         self._operator = self._operate()
         self._wake_at = 0
-        self._next_check = CHECK_EVERY
+        self.check_every = min(CHECK_EVERY, self.loop.telemetry.capacity // 4)
+        self._next_check = self.check_every
         self._stopping = False
 
     def __call__(self) -> None:
@@ -162,7 +163,7 @@ class VirtualSoak:
         elif cycle >= self._wake_at:
             self._wake_at = cycle + next(self._operator)
         if cycle >= self._next_check:
-            self._next_check = cycle + CHECK_EVERY
+            self._next_check = cycle + self.check_every
             self.check()
 
     def check(self) -> None:
