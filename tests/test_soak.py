@@ -14,7 +14,7 @@ import pytest
 
 from ufmd import cli, messages
 from ufmd.bus_config import Keys
-from ufmd.config import Config
+from ufmd.config import Config, LoopConfig
 from ufmd.loop import ControlLoop
 from ufmd.pid import GainBounds
 from ufmd.safety import State
@@ -207,6 +207,12 @@ def test_a_short_virtual_soak_passes_with_every_kind_of_event():
     assert report.faults.injected > 5 and report.faults.detected > 3
     assert report.requests.accepted > 50 and report.requests.rejected > 5
     assert report.requests.accepted == report.requests.expected_accepted
+
+
+def test_a_small_ring_is_read_before_it_laps():
+    report = run_virtual(Config(loop=LoopConfig(telemetry_capacity=64)), seed=1, duration_s=30.0)
+    assert report.checker.violations == 0, [v.line() for v in report.checker.first]
+    assert report.checker.rows == report.loop.cycles == 3001
 
 
 def test_the_scenario_is_the_seeds():
