@@ -135,12 +135,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--connect", required=True)
     parser.add_argument("--prefix", required=True)
     parser.add_argument("--seed", type=int, required=True)
-    parser.add_argument("--duration", type=float, required=True, help="seconds to run for")
+    parser.add_argument("--until", type=float, required=True, help="when to end, on CLOCK_MONOTONIC (time.monotonic)")
     parser.add_argument("--bounds", required=True, help="the daemon's [gain_bounds] as JSON")
     args = parser.parse_args(argv)
     rng = random.Random(args.seed)
     bounds = GainBounds(**{k: tuple(v) for k, v in json.loads(args.bounds).items()})
-    end = time.monotonic() + args.duration
+    end = args.until
     client = _connected(args.connect, args.prefix)
     operator = Operator(client, rng, bounds)
     subscriber = client.subscribe_telemetry(callback=operator.on_telemetry)

@@ -35,8 +35,7 @@ log = logging.getLogger("ufmd.soak")
 STATUS_INTERVAL_S = 0.1  # how often the checks run (the daemon's status interval)
 MEMORY_EVERY_S = 1.0
 FAULT_EVERY_S = (10.0, 30.0)  # loop time between two injections
-CLIENTS_START_S = 1.0  # the clients end this long before the loop, which must apply what they sent
-CLIENTS_END_S = 2.0
+CLIENTS_END_S = 2.0  # the clients end this long before the loop, which must apply what they sent
 CLIENTS_EXIT_S = 15.0
 #: Too short for the checks' interval to switch off within the miss budget: virtual time only.
 REAL_TIME_KINDS = tuple(k for k in FAULT_KINDS if k.name != "read-timeout-short")
@@ -92,10 +91,11 @@ class Watch:
         self.memory = MemorySamples()
         self._next_fault_s = self.rng.uniform(*self.fault_every_s)
         bounds = dataclasses.asdict(system.config.gain_bounds)
+        loop_end = time.monotonic() - system.loop.timebase.now_s + self.duration_s  # CLOCK_MONOTONIC: system-wide
         self.clients = subprocess.Popen(
             [sys.executable, "-m", "ufmd.soak.clients", "--connect", self.endpoint,
              "--prefix", system.config.bus.key_prefix, "--seed", str(self.seed),
-             "--duration", str(max(1.0, self.duration_s - CLIENTS_START_S - CLIENTS_END_S)), "--bounds", json.dumps(bounds)],
+             "--until", repr(loop_end - CLIENTS_END_S), "--bounds", json.dumps(bounds)],
             stdout=subprocess.PIPE, stdin=subprocess.DEVNULL)
         assert self.clients.stdout is not None
         os.set_blocking(self.clients.stdout.fileno(), False)
