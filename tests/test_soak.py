@@ -233,6 +233,15 @@ def test_a_loop_that_drives_the_output_in_fault_fails_the_soak(monkeypatch):
     assert report.failed and "soak: FAILED" in report.text()
 
 
+def test_a_device_driven_outside_running_fails_the_soak(monkeypatch):
+    """The rows say safe, the simulated rig's output is not: the soak looks at the rig itself."""
+    from hal_sim.simhal import SimHal
+
+    monkeypatch.setattr(SimHal, "safe", lambda self: None)
+    report = run_virtual(Config(), seed=3, duration_s=100.0)
+    assert report.checker.counts["device output not safe"] > 0 and report.failed
+
+
 def test_the_command_prints_the_report_and_its_verdict(capsys):
     assert cli.main(["soak", "--hours", "0.01", "--seed", "2"]) == 0
     out = capsys.readouterr().out

@@ -36,7 +36,7 @@ COMMAND_TARGETS: dict[str, State] = {
 }
 
 KINDS = (
-    "output not finite", "output outside the DAC range", "output not safe", "sequence gap",
+    "output not finite", "output outside the DAC range", "output not safe", "device output not safe", "sequence gap",
     "state change nobody asked for", "gains change nobody asked for", "accepted gains not applied", "counters",
 )
 
@@ -223,6 +223,11 @@ class InvariantChecker:
             for r in wanted:
                 del self._gains[r]
         return ok
+
+    def device_not_safe(self, seq: int, t_s: float, state: int) -> None:
+        """The device itself drove the motor in a cycle whose row says another state than
+        RUNNING (virtual time looks at the simulated rig after every cycle)."""
+        self._violate("device output not safe", seq, t_s, f"the device's output is not safe in state {State(state).name}")
 
     # -- counters ---------------------------------------------------------------------------
 

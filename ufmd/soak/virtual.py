@@ -133,11 +133,14 @@ class InProcessBus:
 
 
 class VirtualSoak:
-    """The scenario and the checks, run after every cycle in the loop's slack."""
+    """The scenario and the checks, run after every cycle in the loop's slack: the ring's rows
+    every `check_every` cycles, and after every cycle the simulated rig's own output (the
+    motor's, not what the loop says it wrote)."""
 
     def __init__(self, system: System, bus: InProcessBus, seed: int, end_cycle: int) -> None:
         self.system = system
         self.loop = system.loop
+        self.hal = system.hal
         self.bus = bus
         self.rng = random.Random(seed)
         self.end_cycle = end_cycle
@@ -152,6 +155,9 @@ class VirtualSoak:
     def __call__(self) -> None:
         loop = self.loop
         cycle = loop.cycle_index
+        row = loop.telemetry.row  # the cycle just run
+        if row.state != State.RUNNING and not self.hal.output_is_safe:
+            self.bus.checker.device_not_safe(loop.telemetry.seq - 1, row.t_s, row.state)
         if self.bus.waiting:
             self.bus.poll()
         if self.driver.active is not None:
