@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ufmd.options import positive_number
+from ufmd.options import endpoint, positive_number
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -32,7 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=int, default=0, help="the scenario's seed (default 0)")
     parser.add_argument("--config", type=Path, help="TOML configuration (default: built-in defaults); its backend "
                         "is replaced by the simulated rig, its [[sim.faults]] dropped")
-    parser.add_argument("--listen", metavar="ENDPOINT", default="",
+    parser.add_argument("--listen", metavar="ENDPOINT", type=endpoint, default="",
                         help="real time: the daemon's Zenoh endpoint (default: a free loopback TCP port)")
     parser.set_defaults(handler=_cmd_soak)
 
