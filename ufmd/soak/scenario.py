@@ -64,8 +64,7 @@ def gains_request(rng: random.Random, bounds: GainBounds, valid: bool) -> Reques
         message["gain"] = 1.0
     else:
         message[name] = "fast"
-    return Request("gains", message, False, f"{name} {flaw}" if flaw in ("above", "below", "nan", "missing",
-                                                                            "text") else flaw)
+    return Request("gains", message, False, flaw if flaw in ("version", "unknown field") else f"{name} {flaw}")
 
 
 def gains_reset_request() -> Request:
