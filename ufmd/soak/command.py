@@ -32,7 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=int, default=0, help="the scenario's seed (default 0)")
     parser.add_argument("--config", type=Path, help="TOML configuration (default: built-in defaults); its backend "
                         "is replaced by the simulated rig, its [[sim.faults]] dropped")
-    parser.add_argument("--listen", metavar="ENDPOINT", type=endpoint, default="",
+    parser.add_argument("--listen", metavar="ENDPOINT", type=endpoint,
                         help="real time: the daemon's Zenoh endpoint (default: a free loopback TCP port)")
     parser.set_defaults(handler=_cmd_soak)
 
@@ -49,6 +49,6 @@ def _cmd_soak(args: argparse.Namespace) -> int:
     else:
         from ufmd.soak.realtime import run_real_time
 
-        report = run_real_time(config, args.seed, args.duration, args.listen)
+        report = run_real_time(config, args.seed, args.duration, args.listen or "")
     print(report.text(), flush=True)
     return EXIT_FAILED if report.failed else EXIT_OK
