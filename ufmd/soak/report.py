@@ -81,8 +81,8 @@ class MemorySamples:
     themselves grow the process)."""
 
     def __init__(self, capacity: int = 1 << 16) -> None:
-        self.t_s = np.zeros(capacity)
-        self.resident = np.zeros(capacity)
+        self.t_s = np.full(capacity, np.nan)  # written whole now: its pages are resident from the start
+        self.resident = np.full(capacity, np.nan)
         self.count = 0
         self.major_faults_at_start = major_faults()
 
