@@ -16,7 +16,7 @@ from ufmd import cli, messages
 from ufmd.bus_config import Keys
 from ufmd.config import Config, LoopConfig
 from ufmd.loop import ControlLoop
-from ufmd.pid import GainBounds
+from ufmd.pid import GainBounds, Pid, PidGains
 from ufmd.safety import State
 from ufmd.soak.clients import Operator
 from ufmd.soak.invariants import InvariantChecker, OutputLimits
@@ -138,6 +138,13 @@ def test_checker_catches_accepted_gains_never_applied():
     assert checker.counts["accepted gains not applied"] == 1
 
 
+def test_checker_catches_active_gains_that_are_not_the_accepted_ones():
+    checker = InvariantChecker(LIMITS)
+    checker.check_active_gains(PidGains(6, 4, 0.5), PidGains(6, 4, 0.5), 3)
+    checker.check_active_gains(PidGains(6, 4, 0.5), PidGains(5, 4, 0.5), 4)
+    assert checker.counts["active gains not the accepted ones"] == 1 and "revision 4" in checker.first[0].text
+
+
 def test_checker_catches_a_start_nobody_asked_for():
     checker = InvariantChecker(LIMITS)
     checker.accepted_command("arm", 1)
@@ -240,6 +247,14 @@ def test_a_device_driven_outside_running_fails_the_soak(monkeypatch):
     monkeypatch.setattr(SimHal, "safe", lambda self: None)
     report = run_virtual(Config(), seed=3, duration_s=100.0)
     assert report.checker.counts["device output not safe"] > 0 and report.failed
+
+
+def test_a_pid_that_keeps_its_old_gains_fails_the_soak(monkeypatch):
+    """The revision moves as the replies say, the gains do not: the soak compares the values."""
+    monkeypatch.setattr(Pid, "set_gains", lambda self, gains: None)
+    report = run_virtual(Config(), seed=3, duration_s=100.0)
+    assert report.checker.counts["active gains not the accepted ones"] > 0 and report.failed
+    assert report.checker.counts["gains change nobody asked for"] == 0
 
 
 def test_the_command_prints_the_report_and_its_verdict(capsys):

@@ -28,6 +28,7 @@ from typing import Callable, Mapping
 
 import numpy as np
 
+from ufmd.pid import PidGains
 from ufmd.safety import State
 
 #: The state an accepted command leads to (a transition in the rows must be one of these).
@@ -37,7 +38,8 @@ COMMAND_TARGETS: dict[str, State] = {
 
 KINDS = (
     "output not finite", "output outside the DAC range", "output not safe", "device output not safe", "sequence gap",
-    "state change nobody asked for", "gains change nobody asked for", "accepted gains not applied", "counters",
+    "state change nobody asked for", "gains change nobody asked for", "accepted gains not applied",
+    "active gains not the accepted ones", "counters",
 )
 
 
@@ -223,6 +225,12 @@ class InvariantChecker:
             for r in wanted:
                 del self._gains[r]
         return ok
+
+    def check_active_gains(self, active: PidGains, accepted: PidGains, revision: int) -> None:
+        """The PID's gains against those of the accepted request that made `revision`."""
+        if active != accepted:
+            self._violate("active gains not the accepted ones", -1, math.nan,
+                          f"revision {revision}: the PID runs {active}, the accepted request set {accepted}")
 
     def device_not_safe(self, seq: int, t_s: float, state: int) -> None:
         """The device itself drove the motor in a cycle whose row says another state than

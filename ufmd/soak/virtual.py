@@ -23,6 +23,7 @@ from ufmd.daemon import System, bus_link, build_system
 from ufmd.link import Link
 from ufmd.loop import ControlLoop
 from ufmd.messages import MessageError
+from ufmd.pid import PidGains
 from ufmd.safety import State
 from ufmd.soak.invariants import InvariantChecker, OutputLimits
 from ufmd.soak.report import LoopFigures, MemorySamples, Report, RequestTally, resident_bytes
@@ -87,7 +88,8 @@ class InProcessBus:
         self.checker = checker
         self.tally = tally
         self._ids = itertools.count(1)
-        self._waiting: dict[int, Request] = {}
+        self._waiting: dict[int, tuple[Request, dict[str, Any]]] = {}  # by id: the request, what was forwarded
+        self.accepted_gains = config.gains  # those of the last accepted gain set (revision 0: the configured)
 
     @property
     def waiting(self) -> int:
@@ -100,7 +102,7 @@ class InProcessBus:
             self.tally.add(request, False, str(exc))
             return
         request_id = next(self._ids)
-        self._waiting[request_id] = request
+        self._waiting[request_id] = (request, forwarded)
         if not self.link.send({"kind": "request", "id": request_id, **forwarded}):
             del self._waiting[request_id]
             self.tally.add(request, False, "the link is full")
@@ -122,11 +124,12 @@ class InProcessBus:
         message = self.link.receive_nowait()
         while message is not None:
             if message["kind"] == "reply":
-                request = self._waiting.pop(message["id"])
+                request, forwarded = self._waiting.pop(message["id"])
                 self.tally.add(request, message["ok"], message["detail"])
                 if message["ok"]:
                     if request.what.startswith("gains"):
                         self.checker.accepted_gains(message["gains_revision"], message["cycle"])
+                        self.accepted_gains = PidGains(**forwarded["gains"])
                     else:
                         self.checker.accepted_command(request.what, message["cycle"])
             message = self.link.receive_nowait()
@@ -177,6 +180,7 @@ class VirtualSoak:
         while not self.loop.events.empty():  # what the daemon's main thread would log
             self.loop.events.get_nowait()
         check_ring(self.loop, self.bus.checker)
+        self.bus.checker.check_active_gains(self.loop.pid.gains, self.bus.accepted_gains, self.loop.gains_revision)
         self.memory.sample(self.loop.timebase.now_s)
 
     # -- the operator ------------------------------------------------------------------------
