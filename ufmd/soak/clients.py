@@ -5,8 +5,8 @@ attach, ask for the status and leave; a telemetry subscriber that counts what it
 
 Zenoh and the decoding stay out of the control process, as the bus does (docs/architecture.md).
 Each accepted request goes to the control process as a JSON line on stdout (`{"accepted":
-"gains", "revision": r, "cycle": c}` or `{"accepted": "<command>", "cycle": c}`), for its
-checker to match against the rows; the last line is `{"summary": ...}`.
+"gains", "revision": r, "cycle": c, "gains": {kp, ki, kd}}` or `{"accepted": "<command>",
+"cycle": c}`), for its checker to match against the rows; the last line is `{"summary": ...}`.
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ class Operator:
         ok = bool(reply.get("ok"))
         self.tally.add(request, ok, str(reply.get("reason", "")))
         if ok and request.what.startswith("gains"):
-            _emit({"accepted": "gains", "revision": reply["revision"], "cycle": reply["cycle"]})
+            _emit({"accepted": "gains", "revision": reply["revision"], "cycle": reply["cycle"], "gains": reply["gains"]})
         elif ok:
             _emit({"accepted": request.what, "cycle": reply["cycle"]})
 

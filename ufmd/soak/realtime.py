@@ -24,6 +24,7 @@ from typing import Any
 
 from ufmd.config import Config
 from ufmd.daemon import RunOptions, System, run
+from ufmd.pid import PidGains
 from ufmd.safety import State
 from ufmd.soak.invariants import InvariantChecker
 from ufmd.soak.report import MemorySamples, Report, RequestTally
@@ -68,6 +69,7 @@ class Watch:
         self._next_fault_s = 0.0
         self._next_memory = 0.0
         self.major_faults = 0
+        self._last_gains: tuple[int, PidGains] = (0, PidGains(0, 0, 0))  # the last accepted set: revision, gains
 
     def __call__(self, system: System) -> None:
         if self.system is None:
@@ -89,6 +91,7 @@ class Watch:
         self.checker = InvariantChecker(output_limits(system), match_lag_cycles=round(10.0 / system.loop.period_s))
         self.driver = FaultDriver(system.hal.faults, self.rng, system.loop.period_s)  # type: ignore[attr-defined]
         self.memory = MemorySamples()
+        self._last_gains = (0, system.config.gains)  # revision 0: the gains the daemon started with
         self._next_fault_s = self.rng.uniform(*self.fault_every_s)
         bounds = dataclasses.asdict(system.config.gain_bounds)
         loop_end = time.monotonic() - system.loop.timebase.now_s + self.duration_s  # CLOCK_MONOTONIC: system-wide
@@ -135,6 +138,8 @@ class Watch:
             self.summary = line["summary"]
         elif line["accepted"] == "gains":
             self.checker.accepted_gains(line["revision"], line["cycle"])
+            if line["revision"] > self._last_gains[0]:
+                self._last_gains = (line["revision"], PidGains(**line["gains"]))
         else:
             self.checker.accepted_command(line["accepted"], line["cycle"])
 
@@ -152,8 +157,12 @@ class Watch:
             os.set_blocking(clients.stdout.fileno(), True)
             self._take(clients.stdout.read())
         if self.system is not None and self.checker is not None:
-            check_ring(self.system.loop, self.checker)
-            self.checker.finish(self.system.loop.supervisor.fault_count)
+            loop = self.system.loop
+            check_ring(loop, self.checker)
+            self.checker.finish(loop.supervisor.fault_count)
+            revision, gains = self._last_gains
+            if revision == loop.gains_revision:  # else finish() has said which revision went unmatched
+                self.checker.check_active_gains(loop.pid.gains, gains, revision)
         if "requests" in self.summary:
             self.tally.merge(self.summary["requests"])
         elif clients is not None:
