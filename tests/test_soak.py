@@ -297,7 +297,8 @@ class FakeDaemon:
             except messages.MessageError as exc:
                 return {"ok": False, "reason": str(exc)}
             self.revision += 1
-            return {"ok": True, "revision": self.revision, "cycle": 100 + self.revision}
+            gains = messages.gains_map(messages.parse_gains_request(message, GainBounds()).gains)
+            return {"ok": True, "revision": self.revision, "cycle": 100 + self.revision, "gains": gains}
         name = key.rsplit("/", 1)[-1]
         target = {"reset": (State.FAULT, State.IDLE), "arm": (State.IDLE, State.ARMED),
                   "start": (State.ARMED, State.RUNNING)}[name]
@@ -318,7 +319,8 @@ def test_the_client_process_reports_what_was_accepted_and_resets_only_an_arm_at_
     lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     assert operator.tally.accepted == daemon.revision == len(lines) > 10
     assert operator.tally.rejected == 20 - daemon.revision and operator.tally.invalid_accepted == 0
-    assert lines[0] == {"accepted": "gains", "revision": 1, "cycle": 101}
+    assert {k: lines[0][k] for k in ("accepted", "revision", "cycle")} == {"accepted": "gains", "revision": 1, "cycle": 101}
+    assert set(lines[0]["gains"]) == {"kp", "ki", "kd"}
     operator.telemetry.last = {"y": [1.2]}
     operator.keep_running()
     operator.keep_running()
