@@ -195,6 +195,13 @@ def test_fault_tally_tells_detected_undetected_and_false():
     assert tally.by_kind["accel-nan"] == (1, 1) and tally.by_kind["encoder-stuck"] == (1, 0)
 
 
+def test_a_fault_belongs_to_the_last_injection_before_it_not_one_whose_grace_it_falls_in():
+    injections = [Injection(KIND["read-timeout-short"], on_cycle=100, off_cycle=108),
+                  Injection(KIND["accel-saturated"], on_cycle=120, off_cycle=150)]
+    tally = tally_faults(injections, [(120, 1.2)], grace_cycles=50, end_cycle=1000)
+    assert (tally.detected, tally.false, tally.undetected) == (1, 0, 0)
+
+
 def test_memory_slope_is_fitted_after_the_warm_up():
     memory = MemorySamples(capacity=100)
     memory.t_s[:100] = np.linspace(0, 3600, 100)

@@ -10,6 +10,7 @@ reset), each with whether the supervisor must detect it.
 
 from __future__ import annotations
 
+import bisect
 import math
 import random
 from dataclasses import dataclass
@@ -193,14 +194,18 @@ class FaultTally:
 
 def tally_faults(injections: list[Injection], onsets: list[tuple[int, float]], grace_cycles: int,
                  end_cycle: int) -> FaultTally:
-    """Each fault onset (cycle, t_s) of the rows, attributed to the injection whose span holds it."""
+    """Each fault onset (cycle, t_s) of the rows, attributed to the last injection before it if
+    its span (and the grace after) holds it."""
+    starts = [inj.on_cycle for inj in injections]  # in order: one injection at a time
     detected: set[int] = set()
     false_at: list[float] = []
     for cycle, t_s in onsets:
-        owner = next((i for i, inj in enumerate(injections)
-                      if inj.on_cycle <= cycle <= (inj.off_cycle if inj.off_cycle >= 0 else end_cycle) + grace_cycles),
-                     None)
-        if owner is None or injections[owner].kind.must_fault is False:
+        owner = bisect.bisect_right(starts, cycle) - 1
+        if owner >= 0:
+            inj = injections[owner]
+            if cycle > (inj.off_cycle if inj.off_cycle >= 0 else end_cycle) + grace_cycles:
+                owner = -1
+        if owner < 0 or injections[owner].kind.must_fault is False:
             false_at.append(t_s)
         else:
             detected.add(owner)
