@@ -150,17 +150,17 @@ class Report:
         lines = [
             f"soak ({self.mode}, seed {self.seed}): {lp.cycles:,} cycles, {lp.loop_s / 3600:.3f} h of loop time in "
             f"{lp.wall_s:.1f} s of wall time ({rate:,.0f} cycles/s)",
-            f"invariants: {c.rows:,} rows checked, {c.violations} violations"
+            f"invariants: {c.rows:,} rows checked, {c.violations:,} violations"
             + "".join(f"; {k}: {n}" for k, n in c.counts.items() if n),
             *(f"  {v.line()}" for v in c.first),
-            f"faults: {f.injected} injected, {f.detected} detected, {f.undetected} undetected that must fault, "
-            f"{f.false} false",
+            f"faults: {f.injected:,} injected, {f.detected:,} detected, {f.undetected:,} undetected that must fault, "
+            f"{f.false:,} false",
             *([("  " + ", ".join(f"{k} {n}/{d}" for k, (n, d) in sorted(f.by_kind.items())) + " (injected/detected)")]
               if f.by_kind else []),
             *(f"  false fault at t = {t:.3f} s" for t in f.false_at_s),
-            f"requests: {r.accepted} accepted, {r.rejected} rejected (expected {r.expected_accepted} and "
-            f"{r.expected_rejected}); {r.invalid_accepted} invalid accepted, {r.valid_refused} valid refused, "
-            f"{r.unanswered} unanswered",
+            f"requests: {r.accepted:,} accepted, {r.rejected:,} rejected (expected {r.expected_accepted:,} and "
+            f"{r.expected_rejected:,}); {r.invalid_accepted:,} invalid accepted, {r.valid_refused:,} valid refused, "
+            f"{r.unanswered:,} unanswered",
             *(f"  {text}" for text in r.first_unexpected),
         ]
         if self.telemetry is not None:
@@ -168,8 +168,8 @@ class Report:
             share = lost / (received + lost) if received + lost else 0.0
             lines.append(f"telemetry at the subscriber: {received:,} samples received, {lost:,} lost ({share:.3%})")
         lines += [
-            f"loop: {lp.overruns} overruns, {lp.missed_periods} missed periods, {lp.late_wakes} late wakes, "
-            f"{lp.misses} cycles without a sample",
+            f"loop: {lp.overruns:,} overruns, {lp.missed_periods:,} missed periods, {lp.late_wakes:,} late wakes, "
+            f"{lp.misses:,} cycles without a sample",
             f"memory: resident {self.resident_mib:.1f} MiB at the end, {self._slope()}; "
             f"{self.major_faults} major page faults after the start",
             *self.notes,
