@@ -16,9 +16,11 @@ from ufmd import messages
 from ufmd.bus_link import BusLink
 from ufmd.cli import main
 from ufmd.ident.data import load
+from ufmd.inbox import SetExperiment
 from ufmd.link import Link
 from ufmd.run_files import DATA_FILE, META_FILE, PARTIAL_SUFFIX, RUNS_DIR, RunError, find_run, list_runs
 from ufmd.recordings import fault_count
+from ufmd.reference import ExperimentConfig
 from ufmd.store import Recorder
 from ufmd.telemetry import TelemetryRing
 from ufmd.telemetry_schema import FIELDS
@@ -93,6 +95,7 @@ def test_record_start_and_stop_keep_exactly_the_cycles_between_them_with_the_met
     assert meta["ts_s"] == period and meta["input"] == "u_volts" and meta["output"] == "y_rad"
     assert meta["gains"] == {"kp": 6.0, "ki": 4.4613, "kd": 0.5} and meta["model"] == "paper-fpa2"
     assert meta["reference"] == "bang-bang" and len(meta["config_sha256"]) == 64 and meta["ufmd_version"]
+    assert meta["experiment"] == ""
     assert meta["end"] == "stopped by request of tester" and meta["faults"] == 0
     assert meta["at_end"] == {"state": "RUNNING"}  # what changed while it recorded
     assert (meta["t_first_s"], meta["t_last_s"]) == (columns["t_s"][0], columns["t_s"][-1])
@@ -251,3 +254,15 @@ def test_a_damaged_data_file_is_an_error_that_names_it(recorded):
     run.data_path.write_bytes(run.data_path.read_bytes()[:100])
     with pytest.raises(RunError, match=f"{run.data_path}: unreadable"):
         run.columns()
+
+
+def test_a_run_recorded_while_an_experiment_plays_names_it(desk):
+    experiment = ExperimentConfig(kind="prbs", amplitude_volts=0.5, clock_period_s=0.02, duration_s=2.0)
+    desk.loop.inbox.put(SetExperiment(experiment))
+    desk.loop.arm_and_start()
+    run_cycles(desk.loop, 2)
+    assert desk.record("start")["ok"]
+    run_cycles(desk.loop, 50)
+    stopped = desk.record("stop")
+    meta = find_run(desk.state_dir, stopped["run"]["id"]).meta
+    assert meta["experiment"] == experiment.describe() and "open loop" in meta["experiment"]

@@ -399,6 +399,7 @@ def run_metadata(system: System) -> dict[str, Any]:
         "gain_bounds": dataclasses.asdict(config.gain_bounds),
         "model": model.name if model is not None else "", "config_source": config.source,
         "config_sha256": digest, "reference": loop.reference.name,
+        "experiment": loop.excitation.describe() if loop.excitation is not None else "",
         "output_limits_volts": [config.pid.output_min_volts, config.pid.output_max_volts],
         "dac_range_volts": list(hal.info.dac_range_volts), "state": loop.supervisor.state.name,
         "fault": loop.supervisor.fault_reason,
