@@ -66,6 +66,13 @@ def test_loading_the_preset_warns_that_rounding_decides_stability():
         load_model("paper-fpa2")
 
 
+def test_the_papers_csa3_model_as_printed_loads_with_the_warning_that_it_is_unstable():
+    with pytest.warns(ModelWarning, match=r"preset 'paper-csa3': model is UNSTABLE: pole magnitudes"):
+        model = load_model("paper-csa3")
+    assert sorted(abs(p) for p in model.poles()) == pytest.approx([0.151, 1.357, 1.357], abs=5e-4)
+    assert (model.na, model.nb) == (3, 3) and not model.is_stable()
+
+
 def test_an_unstable_model_file_warns_with_pole_magnitudes(tmp_path):
     path = tmp_path / "m.toml"
     ArxModel(a=(-2.5, 1.2), b=(1.0,), name="bad").save(path)

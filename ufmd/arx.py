@@ -317,7 +317,19 @@ PAPER_FPA2 = ArxModel(
     source="FPA ARX(2) of the study, as printed; Ts not stated there, 0.01 s assumed",
 )
 
-PRESETS: Mapping[str, ArxModel] = {PAPER_FPA2.name: PAPER_FPA2}
+#: Kept to show what the study printed, not to run: as printed its poles lie outside the unit
+#: circle (magnitudes 1.357, 1.357, 0.151), although the study calls the model stable; loading it
+#: warns so. Four printed digits are not enough to pin down a near-integrator.
+PAPER_CSA3 = ArxModel(
+    a=(-2.206, 1.484, 0.2782),
+    b=(0.0005882, 0.0003957, 1.537e-5),
+    nk=1,
+    ts_s=0.01,
+    name="paper-csa3",
+    source="CSA ARX(3) of the study, as printed (unstable as printed); Ts not stated there, 0.01 s assumed",
+)
+
+PRESETS: Mapping[str, ArxModel] = {model.name: model for model in (PAPER_FPA2, PAPER_CSA3)}
 
 
 def check_model(model: ArxModel, where: str) -> None:

@@ -168,7 +168,7 @@ def _parser(chosen: str | None = None) -> argparse.ArgumentParser:
     check.set_defaults(handler=_cmd_check_config)
 
     model = sub.add_parser("model", help="show an ARX model: a preset name or a model file")
-    model.add_argument("model", help="preset (paper-fpa2) or path to a model TOML file")
+    model.add_argument("model", help="preset (paper-fpa2, or paper-csa3: the study's CSA ARX(3) as printed, unstable) or path to a model TOML file")
     model.set_defaults(handler=_cmd_model)
 
     completion = sub.add_parser("completion", help="print the shell code of tab completion",
