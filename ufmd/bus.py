@@ -359,8 +359,7 @@ class Bus:
         pending = _Pending(query, key, fmt, time.monotonic(), gains=gains, prediction=self._prediction(gains), audit={
             "key": key, "old": old, "new": messages.gains_map(gains), "requester": request.requester,
             "payload_bytes": 0 if raw is None else len(raw)}, reset=request.reset)
-        self._forward(pending, {"command": "gains", "gains": messages.gains_map(gains), "requester": request.requester,
-                                "reset": request.reset})
+        self._forward(pending, messages.gains_command(gains, request.requester, request.reset))
 
     def _prediction(self, gains: PidGains) -> Prediction | None:
         """The prediction if known (or none is made), None once one is under way."""

@@ -140,6 +140,11 @@ def gains_map(gains: PidGains) -> dict[str, float]:
     return {"kp": gains.kp, "ki": gains.ki, "kd": gains.kd}
 
 
+def gains_command(gains: PidGains, requester: str, reset: bool = False) -> dict[str, Any]:
+    """What the bus passes to the control loop for an accepted gain set (or reset)."""
+    return {"command": "gains", "gains": gains_map(gains), "requester": requester, "reset": reset}
+
+
 def gains_reply(gains: PidGains, cycle: int, revision: int) -> dict[str, Any]:
     return {"v": SCHEMA_VERSION, "ok": True, "gains": gains_map(gains), "cycle": cycle, "revision": revision}
 

@@ -112,10 +112,10 @@ class InProcessBus:
         message, _ = messages.decode(messages.encode(request.message, "msgpack"), self.config.bus.max_payload_bytes)
         if request.what == "gains":
             gains = messages.parse_gains_request(message, self.config.gain_bounds).gains
-            return {"command": "gains", "gains": messages.gains_map(gains), "requester": "soak"}
+            return messages.gains_command(gains, "soak")
         if request.what == "gains-reset":
             gains = messages.parse_gains_reset(message, self.config.gains, self.config.gain_bounds).gains
-            return {"command": "gains", "gains": messages.gains_map(gains), "requester": "soak", "reset": True}
+            return messages.gains_command(gains, "soak", reset=True)
         arguments, _ = messages.parse_command_request(request.what, message)
         return messages.command_request(request.what, arguments)
 
