@@ -3,7 +3,7 @@ rig: for orders 2..10 a Python loop over lists beats numpy's per-call overhead).
 
 At sample k the plant holds y(k); `step(u)` applies u(k) for one period and returns y(k+1). The
 step is ufmd.rig_model.arx_step, the one the tuner compiles; it gives exactly
-`ArxModel.simulate` (which is scipy.signal.lfilter) for the same input.
+`ArxModel.simulate` (scipy.signal.lfilter's recursion) for the same input.
 """
 
 from __future__ import annotations

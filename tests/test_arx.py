@@ -29,10 +29,39 @@ def stable_models():
 def test_simulation_is_lfilter_and_the_plant_steps_the_same(model, seed):
     u = np.random.default_rng(seed).normal(size=200)
     expected = scipy.signal.lfilter(np.r_[np.zeros(model.nk), model.b], np.r_[1.0, model.a], u)
-    np.testing.assert_allclose(model.simulate(u), expected, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(model.simulate(u), expected, rtol=1e-10, atol=1e-12)
     plant = ArxPlant(model)
     stepped = [0.0] + [plant.step(x) for x in u[:-1]]
     np.testing.assert_allclose(stepped, expected, rtol=1e-9, atol=1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.floats(-1.2, 1.2), min_size=1, max_size=10),
+    st.lists(st.floats(-2, 2), min_size=1, max_size=10),
+    st.integers(0, 3),
+    st.sampled_from([1, 2, 127, 128, 129, 700]),
+    st.integers(0, 2**32 - 1),
+)
+def test_the_blocked_free_run_is_lfilter_across_block_edges_for_any_order(poles, b, nk, samples, seed):
+    """Poles up to 1.2 (unstable ones included) and na up to 10, over lengths on either side of
+    the free run's block: the same outputs as scipy.signal.lfilter, relative to their size."""
+    model = ArxModel(tuple(np.real(np.poly(poles))[1:]), tuple(b), nk)
+    u = np.random.default_rng(seed).normal(size=samples)
+    expected = scipy.signal.lfilter(model.numerator, model.denominator, u)
+    scale = np.maximum.accumulate(np.abs(expected)) + 1.0
+    np.testing.assert_allclose(model.simulate(u) / scale, expected / scale, rtol=0, atol=1e-9)
+
+
+def test_a_free_run_of_the_rigs_near_unit_pole_model_over_a_long_record_is_lfilter():
+    u = np.random.default_rng(3).normal(size=20_000)
+    expected = scipy.signal.lfilter(PAPER_FPA2.numerator, PAPER_FPA2.denominator, u)
+    np.testing.assert_allclose(PAPER_FPA2.simulate(u), expected, rtol=1e-9, atol=1e-9 * np.max(np.abs(expected)))
+
+
+def test_a_free_run_takes_one_signal():
+    with pytest.raises(ModelError, match="one input signal"):
+        PAPER_FPA2.simulate(np.zeros((3, 2)))
 
 
 def test_difference_equation_by_hand():

@@ -68,6 +68,23 @@ def test_drivers_and_the_simulated_rig_import_no_zenoh_and_no_daemon():
     assert loaded(modules, ("zenoh", "ufmd.daemon", "ufmd.bus", "ufmd.config") + OFFLINE) == []
 
 
+def test_identify_without_figures_loads_neither_matplotlib_nor_scipy_signal(tmp_path):
+    """Their imports were most of a 1,000-sample identification's wall time."""
+    modules = modules_after(
+        "import numpy as np\n"
+        "from ufmd.arx import PAPER_FPA2\n"
+        "from ufmd.cli import main\n"
+        "u = np.sign(np.sin(np.arange(600) / 7.0))\n"
+        f"np.savetxt({str(tmp_path / 'run.csv')!r}, np.column_stack([u, PAPER_FPA2.simulate(u)]), delimiter=',',"
+        " header='u_volts,y_rad', comments='')\n"
+        f"code = main(['identify', {str(tmp_path / 'run.csv')!r}, '--ts', '0.01', '--orders', '2-3', '--no-progress',"
+        f" '--out', {str(tmp_path / 'out')!r}])\n"
+        "assert code == 0, code"
+    )
+    assert loaded(modules, ("matplotlib", "scipy.signal", "scipy.stats", "numba")) == []
+    assert "ufmd.ident.sweep" in modules  # it did run
+
+
 def mapped_libraries(pid: int) -> set[str]:
     return {line.split()[-1] for line in Path(f"/proc/{pid}/maps").read_text().splitlines() if ".so" in line}
 

@@ -104,10 +104,12 @@ class ArxModel:
     # -- behaviour ---------------------------------------------------------------------------
 
     def simulate(self, u: np.ndarray) -> np.ndarray:
-        """Free-run output from rest (noise-free): what the plant does with input `u`."""
-        import scipy.signal  # here, not at the top: the daemon loads models but never simulates them
-
-        return scipy.signal.lfilter(self.numerator, self.denominator, np.asarray(u, dtype=float))
+        """Free-run output from rest (noise-free): what the plant does with input `u`, as
+        `scipy.signal.lfilter(numerator, denominator, u)` gives it."""
+        u = np.asarray(u, dtype=float)
+        if u.ndim != 1:
+            raise ModelError(f"u has shape {u.shape}: a free run takes one input signal")
+        return _all_pole_response(np.asarray(self.a), np.convolve(u, self.numerator)[: len(u)])
 
     def predict(self, u: np.ndarray, y: np.ndarray) -> np.ndarray:
         """One-step-ahead prediction from measured past outputs (zero before the record starts)."""
@@ -290,6 +292,51 @@ def regressors(u: np.ndarray, y: np.ndarray, na: int, nb: int, nk: int) -> np.nd
 def regression_start(na: int, nb: int, nk: int) -> int:
     """The first row of `regressors` whose lagged samples all lie inside the record."""
     return max(na, nk + nb - 1, 0)
+
+
+#: Samples per block of `_all_pole_response`: long enough that the blocks' sequential part is
+#: short, short enough that the block matrix (its square) stays small.
+FREE_RUN_BLOCK_SAMPLES = 128
+
+
+def _all_pole_response(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """y(k) = x(k) - a1 y(k-1) - ... - a_na y(k-na) from rest, one block of K samples at a time.
+
+    Within a block, y = T x + G s: T is the lower-triangular Toeplitz matrix of the impulse
+    response over K samples, G the response to the block's starting state s (the last na outputs
+    before it). So the whole record's zero-state parts are one matrix product and only the
+    states go block by block. This is the recursion scipy.signal.lfilter runs, to rounding; it
+    is done here because importing scipy.signal costs the identify command about a second.
+    """
+    na, n = len(a), len(x)
+    if na == 0 or n == 0:
+        return x.copy()
+    k = max(FREE_RUN_BLOCK_SAMPLES, na)
+    with np.errstate(over="ignore", invalid="ignore"):
+        impulse, from_state = _block_responses(a, k)
+        offsets = np.subtract.outer(np.arange(k), np.arange(k))
+        toeplitz = np.where(offsets >= 0, impulse[np.maximum(offsets, 0)], 0.0)
+        blocks = -(-n // k)
+        padded = np.zeros(blocks * k)
+        padded[:n] = x
+        y = padded.reshape(blocks, k) @ toeplitz.T
+        for j in range(1, blocks):
+            y[j] += from_state @ y[j - 1, ::-1][:na]
+    return y.reshape(-1)[:n]
+
+
+def _block_responses(a: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Over k samples of y(j) = x(j) - sum a_i y(j-i): the response to a unit impulse at j = 0,
+    and (column m-1) the response to y(-m) = 1 with no input."""
+    na = len(a)
+    history = np.zeros((na + k, na + 1))  # rows: y(-na) .. y(-1), then y(0) .. y(k-1)
+    history[na - np.arange(1, na + 1), np.arange(1, na + 1)] = 1.0
+    reversed_a = a[::-1]
+    for j in range(k):
+        history[na + j] = -(reversed_a @ history[j : na + j])
+        if j == 0:
+            history[na, 0] += 1.0
+    return history[na:, 0], history[na:, 1:]
 
 
 def _finite_tuple(values: Any, key: str) -> tuple[float, ...]:

@@ -1,4 +1,4 @@
-"""PNG figures of a sweep (matplotlib, Agg backend: no display needed).
+"""PNG figures of a sweep (matplotlib, through ufmd.plotting).
 
 For the best model of each method: measured vs predicted output (one-step and free-run) on
 the validation data with the split marked, the one-step error, the residual correlations with
@@ -14,25 +14,20 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Callable
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.ticker import LogLocator, NullLocator
 
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-from matplotlib.ticker import LogLocator, NullLocator  # noqa: E402
-
-from ufmd.ident.estimate import METHOD_NAMES  # noqa: E402
-from ufmd.ident.figure_workers import Job  # noqa: E402
-from ufmd.ident.sweep import SweepResult, SweepRow  # noqa: E402
-from ufmd.ident.validation import Outputs, fit_text  # noqa: E402
-
-DPI = 110
+from ufmd.ident.estimate import METHOD_NAMES
+from ufmd.ident.figure_workers import Job
+from ufmd.ident.sweep import SweepResult, SweepRow
+from ufmd.ident.validation import Outputs, fit_text
+from ufmd.plotting import save
 
 
 def draw(result: SweepResult, out: Path, jobs: list[Job]) -> list[Path]:
-    return [_save(figure(result, job), out / job.name) for job in jobs]
+    return [save(figure(result, job), out / job.name) for job in jobs]
 
 
 def figure(result: SweepResult, job: Job) -> Figure:
@@ -56,12 +51,6 @@ def _few_ticks(axes: plt.Axes) -> None:
     objects to make, and a text to measure and draw."""
     axes.yaxis.set_major_locator(LogLocator(numticks=8))
     axes.yaxis.set_minor_locator(NullLocator())
-
-
-def _save(figure: Figure, path: Path) -> Path:
-    figure.savefig(path, dpi=DPI)
-    plt.close(figure)
-    return path
 
 
 def _title(row: SweepRow) -> str:

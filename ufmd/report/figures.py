@@ -1,4 +1,4 @@
-"""PNG figures of recorded runs (matplotlib, Agg backend), every run in each: hub angle with
+"""PNG figures of recorded runs (matplotlib, through ufmd.plotting), every run in each: hub angle with
 its reference, tracking error, motor voltage with the DAC's limits, tip acceleration and its
 amplitude spectrum (where the flexible mode shows)."""
 
@@ -7,17 +7,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Callable
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.axes import Axes  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-
-from ufmd.report.analysis import RunAnalysis, Trace, amplitude_spectrum  # noqa: E402
-from ufmd.tune.figures import save  # noqa: E402
+from ufmd.plotting import save
+from ufmd.report.analysis import RunAnalysis, Trace, amplitude_spectrum
 
 FIGURES = ("angle.png", "error.png", "voltage.png", "accel.png", "accel_spectrum.png")
 

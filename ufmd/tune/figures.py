@@ -1,4 +1,4 @@
-"""PNG figures of a tuning (matplotlib, Agg backend): the responses of each gain set with the
+"""PNG figures of a tuning (matplotlib, through ufmd.plotting): the responses of each gain set with the
 reference, their control voltage, the convergence of the objective (the study's Fig. 35.10) and
 of each gain (Fig. 35.11)."""
 
@@ -6,18 +6,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-
-from ufmd.tune.closed_loop import ClosedLoopRun  # noqa: E402
-from ufmd.tune.tuner import TuneResult  # noqa: E402
-
-DPI = 110
+from ufmd.plotting import save
+from ufmd.tune.closed_loop import ClosedLoopRun
+from ufmd.tune.tuner import TuneResult
 
 
 def write_figures(out: Path, run: ClosedLoopRun, names: list[str], result: TuneResult) -> list[Path]:
@@ -27,12 +22,6 @@ def write_figures(out: Path, run: ClosedLoopRun, names: list[str], result: TuneR
         save(_convergence(result), out / "convergence.png"),
         save(_gains(result), out / "gains_convergence.png"),
     ]
-
-
-def save(figure: Figure, path: Path) -> Path:
-    figure.savefig(path, dpi=DPI)
-    plt.close(figure)
-    return path
 
 
 def _responses(run: ClosedLoopRun, names: list[str]) -> Figure:
