@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import TextIO
+from typing import Callable, TextIO
+
+#: A progress callback: (steps done, steps in all, what was just done).
+Progress = Callable[[int, int, str], None]
 
 
 class ProgressBar:

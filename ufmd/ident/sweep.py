@@ -25,7 +25,6 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -36,9 +35,7 @@ from ufmd.ident.feedback import FeedbackTest, closed_loop_warnings, feedback_tes
 from ufmd.ident.objective import ArxStructure, OneStepCost
 from ufmd.ident.residuals import CorrelationOptions
 from ufmd.ident.validation import NEAR_UNIT_RADIUS, Phases, Split, Validation, fit_text, validate
-
-#: A progress callback: (steps done, steps in all, what was just done).
-Progress = Callable[[int, int, str], None]
+from ufmd.progress import Progress
 
 
 @dataclass(frozen=True)

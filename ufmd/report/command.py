@@ -32,20 +32,27 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     analyses = [analyse(find_run(args.state_dir, name), DEFAULT_TUNING_BOUNDS) for name in args.runs]
-    rows = gain_set_rows([(a.name, a.gains, a.summary) for a in analyses], [None] * len(analyses))
-    text = summary_text(analyses, rows)
     with staged(args.out) as folder:
-        (folder / "summary.md").write_text(text)
-        (folder / "summary.json").write_text(json.dumps(summary_record(analyses, rows), indent=2) + "\n")
-        from ufmd.report.figures import write_figures  # here: matplotlib only once the numbers are in
-
-        write_figures(folder, analyses)
+        text, _ = write_report(folder, analyses)
     print(text, end="", flush=True)
     for analysis in analyses:
         for warning in analysis.warnings:
             print(f"warning: {warning}", file=sys.stderr)
     print(f"\nreport: {args.out}/summary.md, figures in {args.out}/")
     return 0
+
+
+def write_report(folder: Path, analyses: list[RunAnalysis]) -> tuple[str, list[GainSetRow]]:
+    """summary.md, summary.json and the figures of `analyses` (the first the baseline) in
+    `folder`; the summary's text and its Table 35.3 rows."""
+    rows = gain_set_rows([(a.name, a.gains, a.summary) for a in analyses], [None] * len(analyses))
+    text = summary_text(analyses, rows)
+    (folder / "summary.md").write_text(text)
+    (folder / "summary.json").write_text(json.dumps(summary_record(analyses, rows), indent=2) + "\n")
+    from ufmd.report.figures import write_figures  # here: matplotlib only once the numbers are in
+
+    write_figures(folder, analyses)
+    return text, rows
 
 
 def summary_text(analyses: list[RunAnalysis], rows: list[GainSetRow]) -> str:

@@ -9,21 +9,16 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
-import time
 from pathlib import Path
 
-import numpy as np
-
 from ufmd.arx import load_model
-from ufmd.optimize.problem import CostFunction, SearchOptions
 from ufmd.output_folder import staged
-from ufmd.pid import HEURISTIC_GAINS, PAPER_FPA_GAINS, GainBounds, PidConfig, PidGains
+from ufmd.pid import HEURISTIC_GAINS, GainBounds, PidGains
 from ufmd.progress import ProgressBar
-from ufmd.reference import ReferenceConfig
-from ufmd.tune.closed_loop import Rig, Scenario
 from ufmd.tune.objective import CRITERIA, Objective
-from ufmd.tune.report import compare, markdown_table, write_gains_file, write_summary
-from ufmd.tune.tuner import DEFAULT_TUNING_BOUNDS, METHODS, TuneSettings, population_cost, tune
+from ufmd.tune.report import markdown_table
+from ufmd.tune.session import tune_and_write
+from ufmd.tune.tuner import DEFAULT_TUNING_BOUNDS, METHODS, TuneSettings
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -66,60 +61,23 @@ def _settings(args: argparse.Namespace) -> TuneSettings:
     )
 
 
-def _with_progress(cost: CostFunction, options: SearchOptions, progress: ProgressBar) -> CostFunction:
-    """`cost`, reporting the evaluations done of the search's budget and the best cost so far."""
-    per_generation = getattr(options, "evaluations_per_generation", options.population)
-    total = options.population + per_generation * options.generations
-    done, best = 0, float("inf")
-
-    def counted(population: np.ndarray) -> np.ndarray:
-        nonlocal done, best
-        costs = cost(population)
-        done += len(population)
-        finite = costs[np.isfinite(costs)]
-        best = min(best, float(finite.min())) if finite.size else best
-        progress(min(done, total), total, f"best {best:.4g}")
-        return costs
-
-    return counted
-
-
 def _run(args: argparse.Namespace) -> int:
     model = load_model(args.model)
-    rig = Rig.like_sim(model)
-    scenario = Scenario(ReferenceConfig().build(), args.duration, PidConfig(), args.period)
     try:
         settings = _settings(args)
     except ValueError as exc:  # a budget or a range that cannot be searched
         print(f"ufmd tune: error: {exc}", file=sys.stderr)
         return 2
-    with staged(args.out) as folder:
-        started = time.perf_counter()
-        options = settings.fpa if args.method == "fpa" else settings.csa
-        with ProgressBar(enabled=args.progress) as progress:
-            result = tune(rig, scenario, settings, _with_progress(population_cost(rig, scenario, settings.objective),
-                                                                  options, progress))
-        elapsed = time.perf_counter() - started
-        baseline = PidGains(*args.baseline) if args.baseline else HEURISTIC_GAINS
-        gain_sets = {"heuristic": baseline, "paper FPA": PAPER_FPA_GAINS, f"tuned {args.method.upper()}": result.gains}
-        rows, run = compare(rig, scenario, settings.objective, gain_sets)
-        header = (
-            f"# PID tuning on {model.name or args.model} ({args.method.upper()}, seed {args.seed})\n\n"
-            f"{settings.objective.criterion.upper()} over {args.duration:g} s of the bang-bang reference at "
-            f"{args.period * 1e3:g} ms; {result.evaluations} evaluations in {elapsed:.2f} s. The first row is the baseline."
-        )
-        write_gains_file(folder / "gains.toml", result.gains,
-                         f"tuned by ufmd tune --method {args.method} --seed {args.seed} on {model.name or args.model}")
-        write_summary(folder, result, rows, header, settings.objective.criterion)
-        from ufmd.tune.figures import write_figures
-
-        write_figures(folder, run, list(gain_sets), result)
-    print(header.replace("# ", "", 1))
+    baseline = PidGains(*args.baseline) if args.baseline else HEURISTIC_GAINS
+    with staged(args.out) as folder, ProgressBar(enabled=args.progress) as progress:
+        tuning = tune_and_write(folder, model, model.name or args.model, settings, baseline, args.duration,
+                                args.period, progress)
+    print(tuning.header.replace("# ", "", 1))
     print()
-    print(markdown_table(rows, settings.objective.criterion))
+    print(markdown_table(tuning.rows, tuning.criterion))
     print(f"\ngains: {args.out / 'gains.toml'}")
     if args.push:
-        return _push(args, result.gains)
+        return _push(args, tuning.result.gains)
     return 0
 
 
