@@ -35,6 +35,8 @@ VIOLATIONS = {
         ("ufmd.bus_process", "ufmd.tune.tuner"),
     "The wire protocols (COBS, CRC-16, messages, CAN ids, scaling, device facts) import nothing of the host side":
         ("ufmd.protocol.crc16", "ufmd.hal"),
+    "The demo drives the daemon as a lab does, over its Zenoh interface: it never composes a daemon or its bus":
+        ("ufmd.demo.steps", "ufmd.daemon"),
 }
 
 

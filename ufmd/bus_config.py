@@ -4,6 +4,7 @@ clients agree on, with no Zenoh in it (a module that only needs the names import
 from __future__ import annotations
 
 import re
+import socket
 from dataclasses import dataclass
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -16,6 +17,14 @@ def endpoint(text: str) -> str:
     if not _ENDPOINT.fullmatch(text):
         raise ValueError(f"'{text}': expected an endpoint <protocol>/<address>, e.g. {DEFAULT_ENDPOINT}")
     return text
+
+
+def free_loopback_endpoint() -> str:
+    """A TCP endpoint on 127.0.0.1 whose port was free a moment ago: for a daemon that the
+    caller starts itself (the soak, the demo), never the rig's configured one."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{probe.getsockname()[1]}"
 
 
 @dataclass(frozen=True)

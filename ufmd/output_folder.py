@@ -23,10 +23,11 @@ class OutputError(ValueError):
 
 
 @contextlib.contextmanager
-def staged(out: Path) -> Iterator[Path]:
-    """A new empty folder to write into; it becomes `out` when the block ends without error."""
+def staged(out: Path, folders: tuple[str, ...] = ()) -> Iterator[Path]:
+    """A new empty folder to write into; it becomes `out` when the block ends without error.
+    `folders`: the subfolders the command writes (`ufmd demo`'s), which an earlier output may hold."""
     out = Path(os.path.abspath(out))
-    _check_replaceable(out)
+    _check_replaceable(out, folders)
     stage = out.with_name(f".{out.name}.partial-{os.getpid()}")
     shutil.rmtree(stage, ignore_errors=True)
     try:
@@ -44,13 +45,14 @@ def staged(out: Path) -> Iterator[Path]:
     _swap_in(stage, out)
 
 
-def _check_replaceable(out: Path) -> None:
+def _check_replaceable(out: Path, folders: tuple[str, ...]) -> None:
     if not out.exists():
         return
     if not out.is_dir():
         raise OutputError(f"{out} is a file: name a folder for the output")
     foreign = sorted(p.name for p in out.iterdir()
-                     if not (p.is_file() and any(fnmatch.fnmatch(p.name, pattern) for pattern in OUTPUT_FILES)))
+                     if not (p.is_file() and any(fnmatch.fnmatch(p.name, pattern) for pattern in OUTPUT_FILES))
+                     and not (p.is_dir() and p.name in folders))
     if foreign:
         raise OutputError(f"{out} holds files ufmd did not write ({', '.join(foreign[:3])}"
                           f"{', ...' if len(foreign) > 3 else ''}): name a new or empty folder")

@@ -67,6 +67,7 @@ SUBCOMMANDS: dict[str, Subcommand] = {
     "tune": Subcommand("ufmd.tune.command", "tune PID gains on an ARX model (FPA or CSA)"),
     "runs": Subcommand("ufmd.runs_command", "the recorded runs: list, show, export as CSV or MATLAB .mat"),
     "report": Subcommand("ufmd.report.command", "the study's Table 35.3 and figures from recorded runs"),
+    "demo": Subcommand("ufmd.demo.command", "the study end to end on the simulated rig, into one folder"),
     "sim-device": Subcommand("hal_sim.device_command", "run an emulated DAQ board (serial pty or CAN)"),
     "soak": Subcommand("ufmd.soak.command", "soak the daemon on the simulated rig and check its invariants"),
 }

@@ -15,13 +15,13 @@ import json
 import logging
 import os
 import random
-import socket
 import subprocess
 import sys
 import tempfile
 import time
 from typing import Any
 
+from ufmd.bus_config import free_loopback_endpoint
 from ufmd.config import Config
 from ufmd.daemon import RunOptions, System, run
 from ufmd.pid import PidGains
@@ -40,12 +40,6 @@ CLIENTS_END_S = 2.0  # the clients end this long before the loop, which must app
 CLIENTS_EXIT_S = 15.0
 #: Too short for the checks' interval to switch off within the miss budget: virtual time only.
 REAL_TIME_KINDS = tuple(k for k in FAULT_KINDS if k.name != "read-timeout-short")
-
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 
 class Watch:
@@ -189,7 +183,7 @@ def run_real_time(config: Config, seed: int, duration_s: float, endpoint: str = 
                   fault_every_s: tuple[float, float] = FAULT_EVERY_S) -> Report:
     """Soak the daemon itself for `duration_s` (its bus on `endpoint`, by default a free loopback
     port), a fault injected every `fault_every_s` (a range) of loop time while it runs."""
-    endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
+    endpoint = endpoint or free_loopback_endpoint()
     watch = Watch(seed, endpoint, duration_s, fault_every_s)
     with tempfile.TemporaryDirectory(prefix="ufmd-soak-") as state_dir, open(os.devnull, "w") as status_lines:
         started = time.monotonic()
