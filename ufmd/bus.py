@@ -49,7 +49,7 @@ from ufmd.messages import Format, MessageError
 from ufmd.pid import GainBounds, PidGains
 from ufmd.predict import LATE, SKIPPED, Prediction, PredictionWorker
 from ufmd.reference import ExperimentConfig
-from ufmd.safety import State
+from ufmd.states import STATE_NAMES
 from ufmd.store import IoWorker, Saving
 from ufmd.telemetry import TelemetryRing
 from ufmd.telemetry_schema import FIELDS, TELEMETRY_VERSION
@@ -61,7 +61,6 @@ REPLY_TIMEOUT_S = 5.0  # a request the control loop has not answered by then is 
 PREDICTION_WAIT_S = 1.0  # how long an applied gain set's reply waits for its prediction
 AUDIT_WAIT_S = 5.0  # at the end, how long a reply waits for its audit record
 MAX_BATCH = 1000  # samples in one telemetry message at most
-STATE_NAMES = tuple(s.name for s in State)
 
 
 class Counters:

@@ -16,6 +16,7 @@ from ufmd.messages import COMMANDS, RECORD_ACTIONS, REFERENCE_FIELDS
 from ufmd.options import add_experiment_options, endpoint, experiment_fields, positive_number
 from ufmd.pid import PidGains
 from ufmd.reference import ExperimentConfig, ReferenceConfig
+from ufmd.states import STATE_NAMES
 from ufmd.telemetry_schema import FIELDS, Field
 from ufmd.textfile import read_text, toml_tables
 from ufmd.typed import ConfigError
@@ -266,7 +267,6 @@ def _cmd(args: argparse.Namespace) -> int:
     return code
 
 
-STATE_NAMES = ("IDLE", "ARMED", "RUNNING", "FAULT", "STOPPED")
 #: What a narrow terminal keeps of the watched fields (`fit`'s ranks): r, y and u always, then the
 #: loss and rate, the gains, the acceleration; the PID's terms last (the rank of any other field).
 WATCH_RANKS = {"r": 0, "y": 0, "u": 0, "accel": 3}

@@ -21,19 +21,11 @@ is gone, an encoder that really jumps or sticks, a sample out of range, latch at
 
 from __future__ import annotations
 
-import enum
 import math
 
 from ufmd.checks import FAULT_NONE, SafetyConfig, check_sample, describe_fault, sample_limits
 from ufmd.hal import STATUS_ACCEL_SATURATED, STATUS_ENCODER_FAULT, HalInfo, Sample
-
-
-class State(enum.IntEnum):
-    IDLE = 0
-    ARMED = 1
-    RUNNING = 2
-    FAULT = 3
-    STOPPED = 4
+from ufmd.states import State
 
 
 class TransitionError(RuntimeError):

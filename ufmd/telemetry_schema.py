@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ufmd.states import State
+
 #: The numpy dtype codes a field may have: floats travel with NaN as nil, integers as they are.
 DTYPES = ("f8", "i1", "i4")
 
@@ -46,7 +48,7 @@ FIELDS: tuple[Field, ...] = (
     Field("y_rad", "f8", "rad", "y", "%.9g", "the measured hub angle; nil when no sample came"),
     Field("u_volts", "f8", "V", "u", "%.9g", "the motor voltage written (the safe value when not running)"),
     Field("accel_mps2", "f8", "m/s^2", "accel", "%.9g", "the tip acceleration; nil when no sample came"),
-    Field("state", "i1", "", "state", "%d", "0 IDLE, 1 ARMED, 2 RUNNING, 3 FAULT, 4 STOPPED", watch=False),
+    Field("state", "i1", "", "state", "%d", ", ".join(f"{s.value} {s.name}" for s in State), watch=False),
     Field("missed", "i1", "", "missed", "%d", "1 where the cycle had no usable sample (a timeout, a damaged frame: "
           "counted against `[safety]`'s miss budget)", watch=False),
     Field("gains_revision", "i4", "", "revision", "%d", "the gain set active in the cycle (as `revision` in the gains "

@@ -19,7 +19,7 @@ from aiohttp import WSMsgType, web
 
 from ufmd import __version__
 from ufmd.client import ClientError
-from ufmd.client_commands import STATE_NAMES
+from ufmd.states import STATE_NAMES
 from ufmd.dashboard.bridge import DaemonBridge
 from ufmd.dashboard.display import SERIES
 from ufmd.dashboard.operate import OperateError, parse_request
