@@ -2,12 +2,13 @@
 signals' units on the axes; no worker left behind when the command fails."""
 
 import multiprocessing
+import os
 
 import pytest
 
 from ufmd.arx import PRESETS
 from ufmd.ident.data import simulated_record
-from ufmd.ident.figure_workers import FigureWorkers, figure_jobs
+from ufmd.ident.figure_workers import FigureError, FigureWorkers, figure_jobs
 from ufmd.ident.sweep import SweepOptions, run_sweep
 from ufmd.reference import prbs
 
@@ -39,9 +40,35 @@ def test_axes_carry_the_record_s_names_and_units(result):
     assert figure(result, jobs["mse_by_order.png"]).axes[0].get_ylabel() == "one-step validation MSE [rad²]"
 
 
-def test_no_worker_outlives_a_failed_command(result, tmp_path):
+def _group_gone(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+def test_no_drawing_process_outlives_a_failed_command(result, tmp_path):
     with pytest.raises(RuntimeError):
         with FigureWorkers(processes=2):
-            assert len(multiprocessing.active_children()) == 2
+            (drawing,) = multiprocessing.active_children()  # one: it forks its helper once given the figures
             raise RuntimeError("the sweep failed")
     assert multiprocessing.active_children() == []
+    assert _group_gone(drawing.pid)
+
+
+@pytest.mark.parametrize("failing", ["ls_fit.png", "ls_error.png"])  # drawn by the process, by its helper
+def test_a_figure_that_fails_is_an_error_and_leaves_no_process(result, tmp_path, monkeypatch, failing):
+    import ufmd.ident.figures
+
+    def broken(*args):
+        raise ValueError("no such axis")
+
+    kind = failing.removeprefix("ls_").removesuffix(".png")
+    monkeypatch.setitem(ufmd.ident.figures._MODEL_DRAWERS, kind, broken)  # before the fork: the processes inherit it
+    with pytest.raises(FigureError, match="no such axis|figure process"):
+        with FigureWorkers(processes=2) as workers:
+            (drawing,) = multiprocessing.active_children()
+            workers.write(result, tmp_path)
+    assert multiprocessing.active_children() == []
+    assert _group_gone(drawing.pid)
