@@ -107,13 +107,19 @@ class TelemetryRing:
 
 
 class SharedRing:
-    """A TelemetryRing in a memfd: `fd` is what another process maps with `attach`."""
+    """A TelemetryRing in a memfd: `fd` is what another process maps with `attach`.
+
+    Every page is written once here: else the loop's first pass through the ring would fault
+    each new page in (a page fault in the control thread every 50 or so cycles) and the
+    process's resident memory would grow by the ring's size over that pass (11 minutes at
+    100 Hz with the default capacity), which reads as a leak."""
 
     def __init__(self, capacity: int) -> None:
         size = capacity_for(capacity)
         self.fd = os.memfd_create("ufmd-telemetry", 0)
         os.ftruncate(self.fd, buffer_bytes(size))
         self._map = mmap.mmap(self.fd, buffer_bytes(size))
+        self._map.write(bytes(buffer_bytes(size)))
         self.ring = TelemetryRing(size, memoryview(self._map))
 
     def close(self) -> None:
@@ -121,6 +127,8 @@ class SharedRing:
 
 
 def attach(fd: int, capacity: int) -> TelemetryRing:
-    """The ring another process shares through `fd`, mapped read-only."""
-    mapping = mmap.mmap(fd, buffer_bytes(capacity_for(capacity)), prot=mmap.PROT_READ)
+    """The ring another process shares through `fd`, mapped read-only with its pages mapped
+    at once (MAP_POPULATE), so that this process's resident memory does not grow either."""
+    mapping = mmap.mmap(fd, buffer_bytes(capacity_for(capacity)), flags=mmap.MAP_SHARED | mmap.MAP_POPULATE,
+                        prot=mmap.PROT_READ)
     return TelemetryRing(capacity, memoryview(mapping), reader=True)
