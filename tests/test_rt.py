@@ -6,7 +6,10 @@ from __future__ import annotations
 import dataclasses
 import errno
 import gc
+import json
 import os
+import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -48,6 +51,10 @@ class FakeLibc:
 
     def mallopt(self, param: int, value: int) -> None:
         self._call("mallopt")
+
+    def touch_free_heap(self) -> int:
+        self._call("touch_free_heap")
+        return 1 << 20
 
 
 def apply_in_thread(setup: RealTime) -> RtReport:
@@ -109,7 +116,7 @@ def test_obtained_memory_lock_is_released_on_exit():
     libc = FakeLibc()
     report = apply_in_thread(RealTime(quiet(lock_memory=True, prefault_heap_bytes=1 << 20), libc=libc))
     assert step(report, "mlock").outcome == "obtained" and step(report, "prefault").outcome == "obtained"
-    assert libc.calls == ["mlockall", "mallopt", "mallopt", "munlockall"]
+    assert libc.calls == ["mlockall", "mallopt", "mallopt", "touch_free_heap", "munlockall"]
 
 
 def test_refused_malloc_tuning_leaves_the_heap_unprefaulted():
@@ -312,3 +319,18 @@ def test_no_fifo_for_the_loop_means_none_for_the_others():
     assert RtConfig(fifo_priority=0).companion_priority == 1  # accepted, and unused:
     report = apply_in_thread(RealTime(quiet(fifo_priority=0, companion_priority=1)))
     assert step(report, "companions").outcome == "off"
+
+
+def _heap_probe(mode: str) -> dict:
+    probe = Path(__file__).with_name("heap_probe.py")
+    done = subprocess.run([sys.executable, str(probe), mode], capture_output=True, text=True, timeout=60, check=True)
+    return json.loads(done.stdout)
+
+
+def test_touching_the_free_heap_spares_later_allocations_their_page_faults():
+    """40 MB of free chunks never written: allocations landing in them fault every page in
+    (about 10,000 faults here) unless the set-up touched them first."""
+    touched, untouched = _heap_probe("touch"), _heap_probe("none")
+    assert touched["touched"] > 30_000_000
+    assert untouched["faults"] > 5_000
+    assert touched["faults"] < untouched["faults"] / 5

@@ -150,6 +150,7 @@ class Watch:
             assert clients.stdout is not None
             os.set_blocking(clients.stdout.fileno(), True)
             self._take(clients.stdout.read())
+            clients.stdout.close()
         if self.system is not None and self.checker is not None:
             loop = self.system.loop
             check_ring(loop, self.checker)
