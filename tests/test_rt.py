@@ -20,7 +20,7 @@ from ufmd import rt
 from ufmd.daemon import build_system
 from ufmd.inbox import Arm, Start
 from ufmd.loop import VirtualClock
-from ufmd.rt import ControlThread, RealTime, RtConfig, RtReport, SlackCollector, Step
+from ufmd.rt import ControlThread, RealTime, RtConfig, RtReport, SlackCollector, Step, lock_main_heap
 
 
 
@@ -52,9 +52,8 @@ class FakeLibc:
     def mallopt(self, param: int, value: int) -> None:
         self._call("mallopt")
 
-    def touch_free_heap(self) -> int:
-        self._call("touch_free_heap")
-        return 1 << 20
+    def mlock(self, address: int, length: int) -> None:
+        self._call("mlock")
 
 
 def apply_in_thread(setup: RealTime) -> RtReport:
@@ -116,7 +115,7 @@ def test_obtained_memory_lock_is_released_on_exit():
     libc = FakeLibc()
     report = apply_in_thread(RealTime(quiet(lock_memory=True, prefault_heap_bytes=1 << 20), libc=libc))
     assert step(report, "mlock").outcome == "obtained" and step(report, "prefault").outcome == "obtained"
-    assert libc.calls == ["mlockall", "mallopt", "mallopt", "touch_free_heap", "munlockall"]
+    assert libc.calls == ["mlockall", "mallopt", "mallopt", "munlockall"]
 
 
 def test_refused_malloc_tuning_leaves_the_heap_unprefaulted():
@@ -327,10 +326,21 @@ def _heap_probe(mode: str) -> dict:
     return json.loads(done.stdout)
 
 
-def test_touching_the_free_heap_spares_later_allocations_their_page_faults():
-    """40 MB of free chunks never written: allocations landing in them fault every page in
-    (about 10,000 faults here) unless the set-up touched them first."""
-    touched, untouched = _heap_probe("touch"), _heap_probe("none")
-    assert touched["touched"] > 30_000_000
-    assert untouched["faults"] > 5_000
-    assert touched["faults"] < untouched["faults"] / 5
+def test_locking_the_heap_makes_its_untouched_pages_resident_before_the_loop_needs_them():
+    """40 MB of heap blocks never written: writing them faults every page in (about 10,000
+    faults) unless the heap was locked resident first."""
+    locked, unlocked = _heap_probe("lock"), _heap_probe("none")
+    if locked["done"].startswith("NOT locked"):
+        pytest.skip(f"the heap cannot be locked here: {locked['done']}")
+    assert "MiB locked resident" in locked["done"]
+    assert unlocked["faults"] > 5_000
+    assert locked["faults"] < unlocked["faults"] / 10
+
+
+def test_the_heap_lock_says_why_it_was_refused(tmp_path):
+    maps = tmp_path / "maps"
+    maps.write_text("55d0c0000000-55d0c0100000 rw-p 00000000 00:00 0                          [heap]\n")
+    refused = FakeLibc({"mlock": OSError(errno.ENOMEM, "Cannot allocate memory")})
+    assert lock_main_heap(RtConfig(), refused, maps) == "NOT locked: Cannot allocate memory; exceeds RLIMIT_MEMLOCK"
+    assert lock_main_heap(RtConfig(lock_memory=False), refused, maps) == "off"
+    assert lock_main_heap(RtConfig(), FakeLibc(), maps) == "1.0 MiB locked resident"

@@ -40,7 +40,7 @@ from ufmd.notify import Heartbeat, Notifier, watchdog_interval_s
 from ufmd.pid import Pid, PidGains
 from ufmd.recordings import RunRecordings
 from ufmd.run_files import RUNS_DIR, column_facts
-from ufmd.rt import ControlThread, RtReport
+from ufmd.rt import ControlThread, RtReport, lock_main_heap
 from ufmd.safety import State, Supervisor
 from ufmd.store import IoWorker, LastEnd, LoadedGains, Recorder, StateDirInUse, StateStore, io_error_text
 from ufmd.telemetry import SharedRing, TelemetryRing
@@ -216,6 +216,7 @@ def _run_real_time(config: Config, options: RunOptions, stop: StopRequest, out: 
             return _ended_in_start_up(system, stop, out)
         _start_or_stay_idle(loop, options.autostart or config.daemon.autostart, last_end)
         _print_header(system, options, starting, store, bus.where if bus else "", out)
+        log.info("heap of the main thread: %s", lock_main_heap(config.rt))
         control = _start_control(system, stop.event, _max_cycles(config, options))
         # Every part is up: the HAL open, the bus serving, the loop running under its real-time
         # set-up: only now READY=1.

@@ -141,50 +141,10 @@ class Libc:
         if self._c.mallopt(param, value) != 1:
             raise OSError(f"mallopt({param}, {value}) refused")
 
-    def touch_free_heap(self) -> int:
-        """Write every free chunk of this thread's malloc arena once, through malloc itself, and
-        free them again: the bytes touched.
-
-        Start-up leaves free chunks whose pages were never written; the allocations that later
-        land in them fault those pages in one by one, and the resident memory creeps up for tens
-        of minutes (about 4 MiB/h in a real-time soak) although nothing leaks. For each size from
-        1 MiB down to 32 bytes, blocks are taken until one comes from the top of the heap (the
-        free chunks of that size are used up), each zeroed; freed, they stay (M_TRIM_THRESHOLD
-        is off), resident and locked."""
-        malloc, free, memset = self._c.malloc, self._c.free, self._c.memset
-        malloc.restype, malloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t]
-        free.argtypes = [ctypes.c_void_p]
-        memset.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_size_t]
-        mallinfo2 = self._c.mallinfo2
-        mallinfo2.restype = _MallInfo2
-        blocks, touched = [], 0
-        try:
-            for size in (1 << shift for shift in range(20, 4, -1)):
-                while len(blocks) < MAX_TOUCH_BLOCKS:
-                    top_before = mallinfo2().keepcost
-                    block = malloc(size)
-                    if not block:
-                        break
-                    memset(block, 0, size)
-                    blocks.append(block)
-                    touched += size
-                    if mallinfo2().keepcost < top_before:  # carved from the top: none of this size is left free
-                        break
-        finally:
-            for block in blocks:
-                free(block)
-        return touched
-
-
-#: A bound on the blocks `touch_free_heap` holds at once (a heap of many small free chunks).
-MAX_TOUCH_BLOCKS = 100_000
-
-
-class _MallInfo2(ctypes.Structure):
-    """glibc's struct mallinfo2 (2.33 and later); keepcost is the top chunk's releasable bytes."""
-
-    _fields_ = [(name, ctypes.c_size_t) for name in
-                ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")]
+    def mlock(self, address: int, length: int) -> None:
+        self._c.mlock.argtypes = [ctypes.c_void_p, ctypes.c_size_t]
+        if self._c.mlock(address, length) != 0:
+            raise _errno_error()
 
 
 def _errno_error() -> OSError:
@@ -219,11 +179,29 @@ def prefault_heap(nbytes: int, libc: Libc) -> Step:
     except OSError as exc:
         return Step("prefault", label, "refused", f"malloc tuning refused: {exc}; pages would go back to the kernel")
     bytearray(nbytes)  # zero-filled, so every page is touched; freed, it stays in the untrimmed heap
+    return Step("prefault", label, "obtained")
+
+
+def lock_main_heap(config: RtConfig, libc: Libc | None = None, maps: Path = Path("/proc/self/maps")) -> str:
+    """The heap's every page made resident and locked now, before the loop starts; what was done.
+
+    mlockall's MCL_ONFAULT locks a page only once it is touched (so that reserved but unused
+    memory, thread stacks and arenas, costs nothing), and start-up leaves heap pages never
+    touched: in free chunks, and in blocks allocated and never written. Touched later one by
+    one, they made the resident memory creep up for tens of minutes (about 4 MiB/h in a
+    real-time soak) although nothing leaked. The heap is the main thread's arena; the control
+    thread's own is pre-faulted by its set-up (`prefault_heap`)."""
+    if not config.lock_memory:
+        return "off"
+    heap = next((line.split()[0] for line in maps.read_text().splitlines() if line.endswith("[heap]")), None)
+    if heap is None:
+        return "no [heap] mapping"
+    start, end = (int(x, 16) for x in heap.split("-"))
     try:
-        touched = libc.touch_free_heap()
-    except (OSError, AttributeError) as exc:  # no mallinfo2 (glibc < 2.33, another C library)
-        return Step("prefault", label, "obtained", f"free chunks not touched: {exc}")
-    return Step("prefault", label, "obtained", f"and {touched / 2**20:.1f} MiB of free chunks")
+        (libc or Libc()).mlock(start, end - start)
+    except OSError as exc:
+        return f"NOT locked: {_why(exc, {errno.EPERM: 'needs CAP_IPC_LOCK', errno.ENOMEM: 'exceeds RLIMIT_MEMLOCK'})}"
+    return f"{(end - start) / 2**20:.1f} MiB locked resident"
 
 
 def freeze_garbage() -> Step:
