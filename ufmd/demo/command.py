@@ -24,6 +24,7 @@ from ufmd.demo import steps
 from ufmd.demo.rig import DemoError, running_rig
 from ufmd.demo.steps import DemoOptions
 from ufmd.demo.summary import DemoResult, write
+from ufmd.options import positive_number
 from ufmd.output_folder import staged
 from ufmd.progress import ProgressBar
 from ufmd.run_files import find_run
@@ -38,9 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("out", type=Path, metavar="OUT", help="the folder to write (replaced if an earlier demo's)")
     defaults = DemoOptions()
     p.add_argument("--seed", type=int, default=defaults.seed, help="of the excitation, the searches and the tuning")
-    p.add_argument("--excitation-s", type=float, default=defaults.excitation_s,
+    p.add_argument("--excitation-s", type=positive_number, default=defaults.excitation_s, metavar="S",
                    help=f"length of the excitation run (default {defaults.excitation_s:g})")
-    p.add_argument("--tracking-s", type=float, default=defaults.tracking_s,
+    p.add_argument("--tracking-s", type=positive_number, default=defaults.tracking_s, metavar="S",
                    help=f"length of each tracking run (default {defaults.tracking_s:g}, the study's)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bars on stderr (default: when it is a terminal)")
@@ -48,11 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    try:
-        options = DemoOptions(seed=args.seed, excitation_s=args.excitation_s, tracking_s=args.tracking_s)
-    except ValueError as exc:
-        print(f"ufmd demo: error: {exc}", file=sys.stderr)
-        return 2
+    options = DemoOptions(seed=args.seed, excitation_s=args.excitation_s, tracking_s=args.tracking_s)
     try:
         with staged(args.out, FOLDERS) as folder:
             result = run_demo(folder, options, args.progress)
