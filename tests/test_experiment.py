@@ -397,6 +397,9 @@ def test_an_open_loop_prbs_run_identifies_back_the_simulated_rigs_model(tmp_path
 
 def test_zenoh_cmd_experiment_is_judged_played_and_shown_in_telemetry(tmp_path):
     with running_daemon(tmp_path, "--config", str(_config(tmp_path))) as daemon, daemon.client() as client:
+        # RUNNING is said before the first cycle: until a sample came, an open-loop experiment
+        # is refused because the hub angle is not known
+        wait_for(lambda: client.status()["cycle"] > 0, 10.0, "the loop's first cycles")
         refused = client.command("experiment", {"kind": "prbs", "amplitude_volts": 20.0})
         assert refused["ok"] is False and "outside the output limits [-5, 5] V" in refused["reason"]
         drifting = client.command("experiment", {"kind": "prbs", "amplitude_volts": 3.0, "clock_period_s": 0.05})

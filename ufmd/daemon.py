@@ -200,6 +200,7 @@ def _run_real_time(config: Config, options: RunOptions, stop: StopRequest, out: 
     error = ""
     try:
         system.hal.open()
+        log.info("heap of the main thread: %s", lock_main_heap(config.rt))
         if store is not None:
             store.record_start()
             started = True
@@ -216,7 +217,6 @@ def _run_real_time(config: Config, options: RunOptions, stop: StopRequest, out: 
             return _ended_in_start_up(system, stop, out)
         _start_or_stay_idle(loop, options.autostart or config.daemon.autostart, last_end)
         _print_header(system, options, starting, store, bus.where if bus else "", out)
-        log.info("heap of the main thread: %s", lock_main_heap(config.rt))
         control = _start_control(system, stop.event, _max_cycles(config, options))
         # Every part is up: the HAL open, the bus serving, the loop running under its real-time
         # set-up: only now READY=1.
