@@ -3,12 +3,18 @@ contract suite (tests/test_hal_contract.py) runs over every one of them."""
 
 from __future__ import annotations
 
+import signal
 import warnings
 from pathlib import Path
 
 import pytest
 
 from ufmd.arx import ModelWarning
+
+# A suite started in the background of a non-interactive shell (`make test &`) inherits SIGINT
+# ignored, and so would every process it starts, which the tests of Ctrl-C need to receive it.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 #: Measured data the tests use, with its provenance and licence (tests/data/README.md).
 TEST_DATA = Path(__file__).resolve().parent / "data"
