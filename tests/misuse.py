@@ -43,8 +43,7 @@ class Case:
     exit_status: int  # what it must exit with
     says: str = ""  # a regular expression its output must match: the thing it names, or the fix
     signal: int = 0  # sent to the case's process group once `when` is seen
-    when: str = ""  # a regular expression on its output; "child": once it has started a child process;
-    # "connected": once it has connected to {silent}
+    when: str = ""  # a regular expression on its output; "connected": once it has connected to {silent}
     leaves_no: str = ""  # a path under {dir} that must not exist afterwards (no half-written output)
 
 
@@ -147,10 +146,10 @@ CASES = (
          r"SIGINT at t = .* interrupted, nothing recorded", signal.SIGINT, r"ufmd: gains", "long.csv"),
     Case("Ctrl-C while run starts its bus", ("run", "--sim", "--listen", "tcp/127.0.0.1:{free}", "--state-dir",
                                              "{dir}/s-int"), 130, r"SIGINT before the loop started; nothing was run",
-         signal.SIGINT, "child"),
+         signal.SIGINT, r"heap of the main thread"),
     Case("SIGTERM while run starts its bus", ("run", "--sim", "--listen", "tcp/127.0.0.1:{free}", "--state-dir",
                                               "{dir}/s-term"), 143, r"SIGTERM before the loop started; nothing was run",
-         signal.SIGTERM, "child"),
+         signal.SIGTERM, r"heap of the main thread"),
     Case("Ctrl-C while connecting to something that is not a daemon", ("status", "--connect", "{silent}",
                                                                       "--timeout", "60"), 130,
          r"^ufmd: interrupted \(Ctrl-C\)$", signal.SIGINT, "connected"),
@@ -225,19 +224,11 @@ def _signal_when(proc: subprocess.Popen, case: Case, output: list[str], fx: Fixt
     deadline = time.monotonic() + CASE_TIMEOUT_S
     while time.monotonic() < deadline and proc.poll() is None:
         seen = "".join(output)
-        if {"child": lambda: bool(_children(proc.pid)), "connected": fx.connected.is_set}.get(
-                case.when, lambda: bool(re.search(case.when, seen)))():
+        if {"connected": fx.connected.is_set}.get(case.when, lambda: bool(re.search(case.when, seen)))():
             os.killpg(proc.pid, case.signal)
             return len(seen)
         time.sleep(0.005)
     return 0
-
-
-def _children(pid: int) -> list[str]:
-    try:
-        return Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
-    except OSError:
-        return []
 
 
 def run_all(fx: Fixtures, workers: int = 4) -> list[Outcome]:

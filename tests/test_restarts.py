@@ -96,31 +96,3 @@ def test_the_last_line_claims_a_safe_output_only_when_the_device_confirms_it():
             assert "NOT confirmed safe: the device is disconnected" in confirm_safe(hal, lost=True, cycle_t_s=0.0)
         finally:
             hal.close()
-
-
-def test_a_signal_as_the_loop_starts_ends_the_run_as_one_during_the_start_up(tmp_path, monkeypatch):
-    """Ctrl-C just after the start-up's own check, before the first cycle: the same one line and
-    exit 130 as during the start-up, never a clean end of a run that ran nothing."""
-    import dataclasses
-    import io
-
-    from ufmd import daemon
-    from ufmd.config import Config
-    from ufmd.rt import RtConfig
-
-    start_control = daemon._start_control
-
-    def interrupted_then_started(*args):
-        os.kill(os.getpid(), signal.SIGINT)  # run()'s handler takes it: the stop event is set
-        return start_control(*args)
-
-    monkeypatch.setattr(daemon, "_start_control", interrupted_then_started)
-    quiet = RtConfig(fifo_priority=0, lock_memory=False, prefault_heap_bytes=0, gc_policy="default",
-                     cpu_dma_latency=False, companion_priority=0)
-    config = Config()
-    config = dataclasses.replace(config, rt=quiet, bus=dataclasses.replace(config.bus, enabled=False),
-                                 daemon=dataclasses.replace(config.daemon, state_dir=str(tmp_path / "state")))
-    out = io.StringIO()
-    code = daemon.run(config, daemon.RunOptions(duration_s=5.0), out)
-    assert code == 130, out.getvalue()
-    assert "ufmd: SIGINT before the loop started; nothing was run, output safe" in out.getvalue()

@@ -251,8 +251,6 @@ def _run_real_time(config: Config, options: RunOptions, stop: StopRequest, out: 
         notifier.close()
         if system.shared_ring is not None:
             system.shared_ring.close()
-    if stop.signum and loop.cycle_index == 0 and not error:  # the signal came as the loop was starting
-        return _not_run(stop, confirmation, out)
     return _finish(system, recorder, confirmation, out, error)
 
 
@@ -262,12 +260,6 @@ def _ended_in_start_up(system: System, stop: StopRequest, out: TextIO) -> int:
     if not system.loop.hal_lost:
         system.hal.safe()
     confirmation = confirm_safe(system.hal, system.loop.hal_lost, system.loop.cycle_index * system.loop.period_s)
-    return _not_run(stop, confirmation, out)
-
-
-def _not_run(stop: StopRequest, confirmation: str, out: TextIO) -> int:
-    """A signal before the first cycle, during the start-up or as the loop was starting, is
-    the same end whenever it came: nothing ran, the exit status says which signal."""
     print(f"ufmd: {stop.name} before the loop started; nothing was run, {confirmation}", file=out, flush=True)
     return stop.exit_status
 

@@ -8,7 +8,6 @@ ends it whatever happens: `cmd stop`, then SIGTERM, then SIGKILL, each with a de
 from __future__ import annotations
 
 import contextlib
-import functools
 import os
 import signal
 import subprocess
@@ -19,6 +18,7 @@ from typing import Any, Callable, Iterator
 
 from ufmd.bus_config import free_loopback_endpoint
 from ufmd.client import Client, ClientError
+from ufmd.interrupts import interrupts_held
 from ufmd.pid import PidGains
 
 #: How long the daemon may take to answer its first status query.
@@ -26,7 +26,6 @@ START_DEADLINE_S = 30.0
 #: How long `cmd stop`, then SIGTERM, may take to end it.
 STOP_DEADLINE_S = 10.0
 REQUESTER = "ufmd demo"
-INTERRUPTS = {signal.SIGINT, signal.SIGTERM}
 
 
 class DemoError(RuntimeError):
@@ -54,20 +53,13 @@ class DemoRig:
         self._client: Client | None = None
 
     def start(self) -> None:
-        """Ctrl-C and SIGTERM are held off while the process starts, so that an interrupt finds
-        it either not started or known; the daemon itself starts with them unblocked."""
-        held = signal.pthread_sigmask(signal.SIG_BLOCK, INTERRUPTS)
-        try:
-            with open(self.log_path, "w") as log:
-                self.process = subprocess.Popen(
-                    [sys.executable, "-m", "ufmd", "run", "--sim", "--listen", self.endpoint,
-                     "--state-dir", str(self.state_dir)],
-                    stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, process_group=0,
-                    env={**os.environ, "PYTHONUNBUFFERED": "1"},
-                    preexec_fn=functools.partial(signal.pthread_sigmask, signal.SIG_SETMASK, held),
-                )
-        finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, held)
+        with interrupts_held(), open(self.log_path, "w") as log:
+            self.process = subprocess.Popen(
+                [sys.executable, "-m", "ufmd", "run", "--sim", "--listen", self.endpoint,
+                 "--state-dir", str(self.state_dir)],
+                stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, process_group=0,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            )
 
     # -- up and down ---------------------------------------------------------------------------
 

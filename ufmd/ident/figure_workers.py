@@ -21,6 +21,7 @@ from types import TracebackType
 
 from ufmd.ident.sweep import SweepResult, SweepRow
 from ufmd.ident.validation import Outputs, outputs
+from ufmd.interrupts import interrupts_held
 
 #: Drawing processes: the machine's cores, two at most.
 MAX_WORKERS = 2
@@ -65,7 +66,8 @@ class FigureWorkers:
             context = multiprocessing.get_context("fork")
             self._connection, theirs = context.Pipe()
             self._process = context.Process(target=_serve, args=(theirs, self._connection, self._count), daemon=True)
-            self._process.start()
+            with interrupts_held():
+                self._process.start()
             theirs.close()
             os.setpgid(self._process.pid, self._process.pid)  # here too: a kill must not find it still in ours
 
