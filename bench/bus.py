@@ -27,7 +27,6 @@ import contextlib
 import dataclasses
 import json
 import os
-import socket
 import subprocess
 import sys
 import threading
@@ -38,7 +37,7 @@ from typing import Iterator
 import numpy as np
 
 from ufmd.arx import ModelWarning
-from ufmd.bus_config import BusConfig
+from ufmd.bus_config import BusConfig, free_loopback_endpoint
 from ufmd.config import Config, DaemonConfig, LoopConfig
 from ufmd.daemon import build_system, start_bus
 from ufmd.loop import ControlLoop, RealClock
@@ -46,12 +45,6 @@ from ufmd.reference import ReferenceConfig
 from ufmd.rt import ControlThread, RtConfig, RtReport
 
 SETTLE_S = 0.3  # the start of each round that is not measured (the load starting or stopping)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def burn(start_at: float, rounds: int, round_s: float) -> None:
@@ -132,7 +125,7 @@ def loop_with_bus(rt: RtConfig, clock: RealClock | None = None) -> Iterator[tupl
     """The daemon's loop at 1 kHz on the simulated rig, running its square reference in its
     control thread (with `rt`'s set-up), and its bus process on a free loopback port: the loop,
     the endpoint and what the set-up obtained; all stopped at the end."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = free_loopback_endpoint()
     config = dataclasses.replace(
         Config(),
         daemon=dataclasses.replace(DaemonConfig(), state_dir=""),

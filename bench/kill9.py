@@ -46,7 +46,7 @@ import msgpack
 import numpy as np
 import zenoh
 
-from false_faults import free_port
+from ufmd.bus_config import free_loopback_endpoint
 from ufmd.zenoh_session import session_config
 
 REPO = Path(__file__).resolve().parents[1]
@@ -117,7 +117,7 @@ class Ledger:
 
 class Daemon:
     def __init__(self, work: Path, round_index: int) -> None:
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.endpoint = free_loopback_endpoint()
         self.log_path = work / "logs" / f"round-{round_index:04d}.log"
         with open(self.log_path, "w") as log:
             self.proc = subprocess.Popen(

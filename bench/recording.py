@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import subprocess
 import sys
 import tempfile
@@ -24,16 +23,11 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from ufmd.bus_config import free_loopback_endpoint  # noqa: E402
 from ufmd.client import Client, ClientError  # noqa: E402
 from ufmd.run_files import Run, list_runs  # noqa: E402
 
 RUN_WRITTEN_S = 120.0  # how long the run's files may take to appear after the stop
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def wait_running(client_endpoint: str, daemon: subprocess.Popen, deadline_s: float = 60.0) -> None:
@@ -68,7 +62,7 @@ def main() -> int:
     parser.add_argument("--period-s", type=float, default=0.001)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="ufmd-recording-") as tmp:
-        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        endpoint = free_loopback_endpoint()
         state_dir = Path(tmp) / "state"
         config = Path(tmp) / "ufmd.toml"
         config.write_text(f'[daemon]\nautostart = true\nstate_dir = "{state_dir}"\n[bus]\nlisten = ["{endpoint}"]\n'

@@ -24,10 +24,11 @@ from ufmd.demo import steps
 from ufmd.demo.rig import DemoError, running_rig
 from ufmd.demo.steps import DemoOptions
 from ufmd.demo.summary import DemoResult, write
+from ufmd.ident import report as ident_report
 from ufmd.options import positive_number
 from ufmd.output_folder import staged
+from ufmd.pid import HEURISTIC_GAINS
 from ufmd.progress import ProgressBar
-from ufmd.run_files import find_run
 from ufmd.tune.tuner import DEFAULT_TUNING_BOUNDS
 
 FOLDERS = ("identify", "tune", "report", "rig")
@@ -39,8 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("out", type=Path, metavar="OUT", help="the folder to write (replaced if an earlier demo's)")
     defaults = DemoOptions()
     p.add_argument("--seed", type=int, default=defaults.seed, help="of the excitation, the searches and the tuning")
-    p.add_argument("--excitation-s", type=positive_number, default=defaults.excitation_s, metavar="S",
-                   help=f"length of the excitation run (default {defaults.excitation_s:g})")
+    p.add_argument("--excitation-s", type=positive_number, default=defaults.excitation.duration_s, metavar="S",
+                   help=f"length of the excitation run (default {defaults.excitation.duration_s:g})")
     p.add_argument("--tracking-s", type=positive_number, default=defaults.tracking_s, metavar="S",
                    help=f"length of each tracking run (default {defaults.tracking_s:g}, the study's)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
@@ -49,7 +50,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    options = DemoOptions(seed=args.seed, excitation_s=args.excitation_s, tracking_s=args.tracking_s)
+    options = DemoOptions.of(args.seed, args.excitation_s, args.tracking_s)
     try:
         with staged(args.out, FOLDERS) as folder:
             result = run_demo(folder, options, args.progress)
@@ -70,11 +71,11 @@ def run_demo(folder: Path, options: DemoOptions, progress_bars: bool | None) -> 
     with running_rig(folder / "rig") as rig, FigureWorkers() as figure_workers:
         with clock.step("start the daemon on the simulated rig"):
             up = rig.wait_up()
-        with clock.step(f"excitation run ({options.excitation_s:g} s, open loop, recorded)"):
+        with clock.step(f"excitation run ({options.excitation.duration_s:g} s, {options.excitation.loop} loop, recorded)"):
             excitation = steps.excitation_run(rig, options)
         with clock.step("identify: LS, CSA, FPA, orders 2-10"), ProgressBar(enabled=progress_bars) as bar:
             sweep = steps.identify(excitation.run, options.seed, bar)
-            steps.ident_report.write(sweep, folder / "identify")
+            ident_report.write(sweep, folder / "identify")
             figure_workers.write(sweep, folder / "identify")
         with clock.step("tune: heuristic against FPA on the identified model"), ProgressBar(enabled=progress_bars) as bar:
             tuned_on, row = steps.model_to_tune(sweep)
@@ -82,19 +83,18 @@ def run_demo(folder: Path, options: DemoOptions, progress_bars: bool | None) -> 
             tuning = steps.tune(row.estimate.model, f"the identified {tuned_on.upper()} {row.structure.label}",
                                 options.seed, folder / "tune", up["period_s"], bar)
         with clock.step(f"two tracking runs ({options.tracking_s:g} s each), gains pushed over Zenoh"):
-            heuristic = steps.tracking_run(rig, "heuristic", steps.HEURISTIC_GAINS, options, up["period_s"])
+            heuristic = steps.tracking_run(rig, "heuristic", HEURISTIC_GAINS, options, up["period_s"])
             tuned = steps.tracking_run(rig, "FPA-tuned", tuning.result.gains, options, up["period_s"])
             daemon_exit = rig.stop()
         with clock.step("report: Table 35.3 and figures of the recorded runs"):
             from ufmd.report.analysis import analyse
             from ufmd.report.command import write_report
 
-            analyses = [analyse(find_run(rig.state_dir, r.run.run_id), DEFAULT_TUNING_BOUNDS) for r in (heuristic, tuned)]
+            analyses = tuple(analyse(r.run, DEFAULT_TUNING_BOUNDS) for r in (heuristic, tuned))
             (folder / "report").mkdir()
-            _, recorded_rows = write_report(folder / "report", analyses)
-    warnings = tuple(w for analysis in analyses for w in analysis.warnings)
+            _, recorded_rows = write_report(folder / "report", list(analyses))
     return DemoResult(options, steps.rig_model(excitation.run), excitation, sweep, tuned_on, tuning, (heuristic, tuned),
-                      recorded_rows, daemon_exit, warnings, folder, clock.seconds, clock.total_s)
+                      analyses, recorded_rows, daemon_exit, folder, clock.seconds, clock.total_s)
 
 
 #: The files that name paths: summaries, run metadata, the daemon's log.

@@ -5,18 +5,18 @@ against FPA), and two recorded tracking runs with the gains pushed over Zenoh.""
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from ufmd.arx import ArxModel, ModelWarning, load_model
 from ufmd.demo.rig import DemoError, DemoRig
-from ufmd.ident import report as ident_report
 from ufmd.ident.data import load
 from ufmd.ident.sweep import SweepOptions, SweepResult, SweepRow, run_sweep
 from ufmd.ident.validation import Split
 from ufmd.pid import HEURISTIC_GAINS, PidGains
 from ufmd.progress import Progress
+from ufmd.reference import ExperimentConfig, bang_bang
 from ufmd.run_files import Run, find_run
 from ufmd.tune.session import Tuning, tune_and_write
 from ufmd.tune.tuner import TuneSettings
@@ -27,24 +27,31 @@ ESTIMATION_FRACTION = 0.7
 RUN_SLACK_S = 10.0
 
 
+#: The study's tracking run: the bang-bang reference's own length (21 s).
+STUDY_RUN_S = float(bang_bang().duration_s)  # type: ignore[arg-type]
+
+#: The excitation the README identifies paper-fpa2 back from: a PRBS of ±2 V on a 20 ms clock,
+#: repeated with the sign reversed every 32 clocks so that the near-integrator comes back; 16 s,
+#: so that it ends before the study's disturbance steps in (17 s into a run).
+DEMO_EXCITATION = ExperimentConfig(kind="prbs", loop="open", amplitude_volts=2.0, duration_s=16.0,
+                                   clock_period_s=0.02, inverse_repeat_clocks=32)
+
+
 @dataclass(frozen=True)
 class DemoOptions:
-    """The excitation is the one the README identifies paper-fpa2 back from: a PRBS of ±2 V on a
-    20 ms clock, repeated with the sign reversed every 32 clocks so that the near-integrator comes
-    back; 16 s, so that it ends before the study's disturbance steps in (17 s into a run)."""
+    """`seed` draws the excitation's levels, and seeds the searches and the tuning."""
 
     seed: int = 1
-    excitation_s: float = 16.0
-    amplitude_volts: float = 2.0
-    clock_period_s: float = 0.02
-    inverse_repeat_clocks: int = 32
-    tracking_s: float = 21.0
-    figures: bool = True
+    excitation: ExperimentConfig = DEMO_EXCITATION
+    tracking_s: float = STUDY_RUN_S
 
     def __post_init__(self) -> None:
-        for name in ("excitation_s", "amplitude_volts", "clock_period_s", "tracking_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} = {getattr(self, name)!r}: expected a number > 0")
+        if not self.tracking_s > 0:
+            raise ValueError(f"tracking_s = {self.tracking_s!r}: expected a number > 0")
+
+    @classmethod
+    def of(cls, seed: int, excitation_s: float, tracking_s: float) -> DemoOptions:
+        return cls(seed, replace(DEMO_EXCITATION, duration_s=excitation_s, seed=seed), tracking_s)
 
 
 @dataclass(frozen=True)
@@ -60,14 +67,13 @@ class Recorded:
 def excitation_run(rig: DemoRig, options: DemoOptions) -> Recorded:
     """Open loop: the motor voltage is the PRBS, every supervisor check active; the daemon
     disarms by itself after the last value."""
-    label = f"excitation: prbs ±{options.amplitude_volts:g} V, clock {options.clock_period_s:g} s"
-    rig.command("experiment", kind="prbs", loop="open", amplitude_volts=options.amplitude_volts,
-                duration_s=options.excitation_s, clock_period_s=options.clock_period_s, seed=options.seed,
-                inverse_repeat_clocks=options.inverse_repeat_clocks)
+    excitation = options.excitation
+    label = f"excitation: {excitation.describe()}"
+    rig.command("experiment", **asdict(excitation))
     started = rig.command("record", action="start", label=label)
     rig.command("arm")
     rig.command("start")
-    rig.wait_for(lambda s: s["state"] == "IDLE", options.excitation_s + RUN_SLACK_S, "end of the excitation")
+    rig.wait_for(lambda s: s["state"] == "IDLE", excitation.duration_s + RUN_SLACK_S, "end of the excitation")
     return _stop_recording(rig, started, label)
 
 
@@ -119,5 +125,5 @@ def rig_model(run: Run) -> ArxModel:
 
 
 def tune(model: ArxModel, name: str, seed: int, folder: Path, period_s: float, progress: Progress) -> Tuning:
-    return tune_and_write(folder, model, name, TuneSettings(method="fpa", seed=seed), HEURISTIC_GAINS, 21.0, period_s,
-                          progress)
+    return tune_and_write(folder, model, name, TuneSettings(method="fpa", seed=seed), HEURISTIC_GAINS, STUDY_RUN_S,
+                          period_s, progress)

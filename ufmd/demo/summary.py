@@ -17,6 +17,7 @@ from ufmd.demo.steps import DemoOptions, Recorded
 from ufmd.ident.estimate import METHOD_NAMES
 from ufmd.ident.sweep import SweepResult, SweepRow
 from ufmd.ident.validation import fit_text
+from ufmd.report.analysis import RunAnalysis
 from ufmd.tune.report import GainSetRow, markdown_table
 from ufmd.tune.session import Tuning
 
@@ -30,12 +31,17 @@ class DemoResult:
     tuned_on: str  # the method whose model was tuned on
     tuning: Tuning
     tracking: tuple[Recorded, Recorded]  # heuristic, tuned
+    recorded: tuple[RunAnalysis, ...]  # the tracking runs, as `ufmd report` reads them
     recorded_rows: list[GainSetRow]
     daemon_exit: int
-    recorded_warnings: tuple[str, ...]  # the report's: gains on a search bound, a saturated output
     folder: Path
     step_seconds: dict[str, float]
     total_s: float
+
+    @property
+    def recorded_warnings(self) -> tuple[str, ...]:
+        """The report's: gains on a search bound, a saturated output."""
+        return tuple(w for analysis in self.recorded for w in analysis.warnings)
 
 
 def write(folder: Path, result: DemoResult) -> str:
@@ -54,7 +60,7 @@ def summary_text(r: DemoResult) -> str:
         *[f"| {name} | {seconds:.1f} |" for name, seconds in r.step_seconds.items()],
         f"| **total** | **{r.total_s:.1f}** |", "",
         "## Excitation run", "",
-        f"{r.excitation.label}, {r.options.excitation_s:g} s open loop: run `{r.excitation.run.run_id}`, "
+        f"{r.excitation.label}: run `{r.excitation.run.run_id}`, "
         f"{r.excitation.run.meta.get('samples', '?')} samples, {r.excitation.lost} lost "
         f"(rig/state/runs/).", "",
         "## Table 35.1: identification, orders 2-10", "",
@@ -216,16 +222,11 @@ def _label(row: SweepRow) -> str:
 def _gains(r: DemoResult) -> str:
     tuned = r.tuning.result.gains
     paper = PUBLISHED_GAINS["FPA"]
-    heuristic, tuned_row = r.recorded_rows[0], r.recorded_rows[1]
+    heuristic, tuned_run = (analysis.summary.max_overshoot_percent for analysis in r.recorded)
     return (f"FPA tuned Kp = {tuned.kp:.4g}, Ki = {tuned.ki:.4g}, Kd = {tuned.kd:.4g} here, against the study's "
             f"Kp = {paper.kp:g}, Ki = {paper.ki:g}, Kd = {paper.kd:g}; on the recorded runs the largest overshoot "
-            f"went from {_overshoot(heuristic)} (heuristic) to {_overshoot(tuned_row)} (tuned), "
-            f"{tuned_row.overshoot_improvement_percent:+.1f} %.")
-
-
-def _overshoot(row: GainSetRow) -> str:
-    values = [p.overshoot_percent for p in (row.positive, row.negative) if p is not None]
-    return f"{max(values):.2f} %" if values else "-"
+            f"went from {heuristic:.2f} % (heuristic) to {tuned_run:.2f} % (tuned), "
+            f"{r.recorded_rows[1].overshoot_improvement_percent:+.1f} %.")
 
 
 def summary_record(r: DemoResult) -> dict[str, Any]:

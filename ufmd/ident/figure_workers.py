@@ -100,7 +100,7 @@ class FigureWorkers:
 def _serve(connection: Connection, commands_end: Connection, count: int) -> None:
     """The drawing process: matplotlib imported while the sweep runs, then one batch of figures
     drawn here and the others in forked helpers. It leaves Ctrl-C to the command, which ends
-    it, and dies at once of SIGTERM (it inherited the command's handler, which raises)."""
+    it, and dies at once of SIGTERM (whatever handler it inherited from the command)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     os.setpgid(0, 0)

@@ -28,7 +28,6 @@ class Tuning:
     result: TuneResult
     rows: list[GainSetRow]  # the baseline first, then the study's FPA gains, then the tuned ones
     header: str
-    elapsed_s: float
     criterion: str
 
 
@@ -55,7 +54,7 @@ def tune_and_write(folder: Path, model: ArxModel, model_name: str, settings: Tun
     from ufmd.tune.figures import write_figures  # here: matplotlib once the numbers are in
 
     write_figures(folder, run, list(gain_sets), result)
-    return Tuning(result, rows, header, elapsed, criterion)
+    return Tuning(result, rows, header, criterion)
 
 
 def _with_progress(cost: CostFunction, options: SearchOptions, progress: Progress) -> CostFunction:
