@@ -392,6 +392,64 @@ def test_an_open_loop_prbs_run_identifies_back_the_simulated_rigs_model(tmp_path
     assert math.isclose(data.ts_s, PERIOD_S, rel_tol=1e-6)
 
 
+def test_a_run_with_skipped_cycles_and_missed_reads_identifies_back_on_its_grid(tmp_path):
+    """On a loaded PC the loop skips the slots a late wake passed (no row; the DAC holds its
+    output) and a read may bring no sample (a row with y NaN). Identification puts the run back
+    on the loop's grid and leaves those outputs out of every score, instead of refusing the run
+    as "not uniformly sampled"."""
+    from ufmd.ident.data import Selection, load
+    from ufmd.ident.sweep import SweepOptions, run_sweep
+    from ufmd.ident.validation import Split
+    from ufmd.store import write_recording
+
+    system = build_system(config_mod.load(_config(tmp_path)), virtual_time=True)
+    system.hal.open()
+    loop = system.loop
+    loop.arm_and_start()
+    experiment = ExperimentConfig(kind="prbs", amplitude_volts=2.0, clock_period_s=0.02, inverse_repeat_clocks=32,
+                                  duration_s=60.0)  # IDENTIFICATION's
+    reply = loop.inbox.put(SetExperiment(experiment))
+    loop.apply_inbox()
+    assert reply.ok, reply.detail
+    clock, read, faults = VirtualClock(), system.hal.read, system.hal.faults
+    stalls, misses = set(range(500, 6000, 373)), set(range(611, 6000, 419))
+
+    def loaded_read(cycle_t_s):
+        if loop.cycle_index in stalls:
+            clock.advance(loop.period_ns * 5 // 2)  # this cycle ends 1.5 periods into the next slot
+        if loop.cycle_index in misses:
+            faults.read_timeout()
+        else:
+            faults.clear()
+        return read(cycle_t_s)
+
+    system.hal.read = loaded_read
+    loop.run(clock, lambda: False, max_cycles=6000)
+    rows = loop.telemetry.since(0)
+    skipped = loop.stats.missed_periods
+    assert skipped >= len(stalls) and len(rows["t_s"]) == 6000 - skipped
+    assert np.count_nonzero(rows["missed"]) == len(misses) and np.all(rows["state"] == State.RUNNING)
+    recording = tmp_path / "run.csv"
+    write_recording(recording, rows, "a loaded run")
+
+    data = load(recording, Selection(input="u_volts", output="y_rad"))
+    assert data.samples == 6000 and math.isclose(data.ts_s, PERIOD_S, rel_tol=1e-6)
+    assert data.unmeasured_samples == skipped + len(misses)
+    assert data.unmeasured == f"{skipped} cycle(s) the loop skipped, the input held; {len(misses)} cycle(s) without a sample"
+    grid = np.rint(rows["t_s"] / PERIOD_S).astype(int)
+    np.testing.assert_array_equal(data.u[grid], rows["u_volts"])
+    gap = np.flatnonzero(np.diff(grid) > 1)[0]
+    assert data.u[grid[gap] + 1] == rows["u_volts"][gap]  # the skipped cycle: the output written before it
+    assert np.isnan(data.y[grid[gap] + 1]) and np.all(np.isnan(data.y[grid[rows["missed"] == 1]]))
+
+    result = run_sweep(data, SweepOptions(orders=(2,), methods=("ls",), split=Split(sample=None, fraction=0.7)))
+    row = result.rows[0]
+    np.testing.assert_allclose(row.estimate.model.a, PAPER_FPA2.a, rtol=A_RELATIVE_TOLERANCE)
+    np.testing.assert_allclose(row.estimate.model.b, PAPER_FPA2.b, rtol=B_RELATIVE_TOLERANCE)
+    assert row.validation.free_run_fit_percent >= 95.0 and np.isfinite(row.validation.validation_mse)
+    assert row.validation.correlation.samples < 1800  # the residual tests count the measured ones
+
+
 # -- over Zenoh (starts a daemon) -------------------------------------------------------------------
 
 

@@ -294,6 +294,18 @@ def regression_start(na: int, nb: int, nk: int) -> int:
     return max(na, nk + nb - 1, 0)
 
 
+def measured_rows(y: np.ndarray, na: int, nb: int, nk: int) -> np.ndarray:
+    """The rows of `regressors` that can be used: from `regression_start` on, with y(k) and its
+    na lags all measured (a NaN output is a sample the rig did not measure; the input is always
+    known, the DAC holding its last value through a missed cycle)."""
+    measured = np.isfinite(np.asarray(y, dtype=float))
+    rows = measured.copy()
+    for i in range(1, na + 1):
+        rows[i:] &= measured[:-i]
+    rows[: min(regression_start(na, nb, nk), len(rows))] = False
+    return rows
+
+
 #: Samples per block of `_all_pole_response`: long enough that the blocks' sequential part is
 #: short, short enough that the block matrix (its square) stays small.
 FREE_RUN_BLOCK_SAMPLES = 128

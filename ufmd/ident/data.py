@@ -68,10 +68,15 @@ class IoRecord:
     loop: str = ""  # "open", "closed", or "" where nothing says
     loop_origin: str = ""
     treatment: str = ""  # what was done to the signals after reading: "mean removed"
+    unmeasured: str = ""  # why some outputs are NaN: a ufmd recording's skipped cycles and missed reads
 
     @property
     def samples(self) -> int:
         return len(self.y)
+
+    @property
+    def unmeasured_samples(self) -> int:
+        return int(np.count_nonzero(~np.isfinite(self.y)))
 
     @property
     def input_axis(self) -> str:
@@ -123,7 +128,11 @@ def detrended(record: IoRecord, how: str) -> IoRecord:
     degree = 0 if how == "mean" else 1
 
     def trend_free(x: np.ndarray) -> np.ndarray:
-        return x - np.polyval(np.polyfit(k, x, degree), k) if len(x) > degree else x - np.mean(x)
+        """Fitted to the measured samples (NaN: not measured, and stays so)."""
+        measured = np.isfinite(x)
+        if np.count_nonzero(measured) <= degree:
+            return x - np.nanmean(x)
+        return x - np.polyval(np.polyfit(k[measured], x[measured], degree), k)
 
     what = "mean removed" if how == "mean" else "linear trend removed"
     return replace(record, u=trend_free(record.u), y=trend_free(record.y), treatment=what)
@@ -152,15 +161,68 @@ def _record(path: Path, table: Table, selection: Selection, ts_s: float | None) 
         i_y = _index(path, table, wanted_y, "output")
         if i_u == i_y:
             raise DataError(f"{path}: input and output are the same column '{table.labels[i_u]}'")
-    u, y = (_finite_values(path, table, i) for i in (i_u, i_y))
-    period, origin = _period(path, table, time_index, ts_s)
+    u = _finite_values(path, table, i_u)
+    if _is_recording(table) and time_index is not None:
+        if ts_s is None and table.metadata.ts_s is None:
+            period, origin = _median_step(path, table, time_index)
+        else:
+            period, origin = _period(path, table, None, ts_s)
+        u, y, unmeasured = _on_cycle_grid(path, table, time_index, period, u, table.columns[i_y].values(path))
+    else:
+        y, unmeasured = _finite_values(path, table, i_y), ""
+        period, origin = _period(path, table, time_index, ts_s)
     loop, loop_origin = _loop(path, table)
     return IoRecord(
         u, y, period, str(path), table.labels[i_u], table.labels[i_y], origin,
         input_unit=selection.input_unit if selection.input_unit is not None else _unit(table, i_u),
         output_unit=selection.output_unit if selection.output_unit is not None else _unit(table, i_y),
-        loop=loop, loop_origin=loop_origin,
+        loop=loop, loop_origin=loop_origin, unmeasured=unmeasured,
     )
+
+
+def _is_recording(table: Table) -> bool:
+    """A run of ufmd's loop (`ufmd cmd record`, `ufmd run --record`): its telemetry fields, each
+    row a cycle on the loop's grid."""
+    return {f.name for f in FIELDS} <= {c.name for c in table.columns}
+
+
+def _median_step(path: Path, table: Table, time_index: int) -> tuple[float, str]:
+    label = table.labels[time_index]
+    steps = np.diff(table.columns[time_index].values(path))
+    period = float(np.median(steps)) if steps.size and np.all(np.isfinite(steps)) else math.nan
+    if not period > 0:
+        raise DataError(f"{path}: time column '{label}' gives no sampling period: give it with --ts SECONDS")
+    return period, f"time column '{label}', its median step"
+
+
+def _on_cycle_grid(
+    path: Path, table: Table, time_index: int, ts_s: float, u: np.ndarray, y: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, str]:
+    """u and y of a recording at every cycle of its grid. A cycle the loop skipped (a late wake,
+    counted as a missed period) has no row: its output was not measured (NaN) and its input is
+    the last one written, which the DAC held. A cycle without a sample has a row with y NaN."""
+    label = table.labels[time_index]
+    t = table.columns[time_index].values(path)
+    if len(t) < 2 or not np.all(np.isfinite(t)):
+        raise DataError(f"{path}: time column '{label}' has fewer than two finite samples")
+    cycles = np.rint((t - t[0]) / ts_s).astype(np.int64)
+    off_grid = np.flatnonzero(np.abs(t - t[0] - cycles * ts_s) > TIME_STEP_TOLERANCE * ts_s)
+    if off_grid.size:
+        raise DataError(f"{path}: time column '{label}' at sample {off_grid[0]} ({t[off_grid[0]]:.6g} s) is off "
+                        f"the loop's grid of {ts_s:g} s")
+    backwards = np.flatnonzero(np.diff(cycles) < 1)
+    if backwards.size:
+        raise DataError(f"{path}: time column '{label}' does not increase at sample {backwards[0] + 1}")
+    skipped = int(cycles[-1] + 1 - len(cycles))
+    without_sample = int(np.count_nonzero(~np.isfinite(y)))
+    if skipped == 0 and without_sample == 0:
+        return u, y, ""
+    held_from = np.searchsorted(cycles, np.arange(cycles[-1] + 1), side="right") - 1
+    y_on_grid = np.full(int(cycles[-1]) + 1, np.nan)
+    y_on_grid[cycles] = y
+    parts = [f"{skipped} cycle(s) the loop skipped, the input held"] * bool(skipped)
+    parts += [f"{without_sample} cycle(s) without a sample"] * bool(without_sample)
+    return u[held_from], y_on_grid, "; ".join(parts)
 
 
 def _finite_values(path: Path, table: Table, index: int) -> np.ndarray:

@@ -28,7 +28,7 @@ import numpy as np
 
 from ufmd.arx import ArxModel
 from ufmd.ident.objective import ArxStructure, OneStepCost
-from ufmd.ident.residuals import CorrelationOptions, chi2_quantile, correlation_test
+from ufmd.ident.residuals import CorrelationOptions, centred, chi2_quantile, correlation_test
 from ufmd.ident.validation import Phases, validation_residuals
 
 TEST_ORDER = 10
@@ -69,7 +69,7 @@ def feedback_test(phases: Phases, nk: int, lags: int) -> FeedbackTest | None:
 
 def _autocorrelation(x: np.ndarray) -> np.ndarray:
     """Lags 1..BARTLETT_LAGS, normalised by lag 0 (zeros for a constant signal)."""
-    x = x - np.mean(x)
+    x, _ = centred(x)
     energy = float(x @ x)
     lags = min(BARTLETT_LAGS, len(x) - 1)
     if energy == 0.0:

@@ -80,7 +80,7 @@ def _fit(result: SweepResult, row: SweepRow, found: Outputs) -> Figure:
     figure, axes = _figure((9, 4))
     axes.plot(t, record.y, color="k", linewidth=1, label="measured")
     axes.plot(t[found.start :], found.one_step[found.start :], linewidth=1, label=f"one-step ({fit_text(v.one_step_fit_percent)} %)")
-    bounded = np.abs(found.free_run) < 1e3 * (np.max(np.abs(record.y)) + 1.0)
+    bounded = np.abs(found.free_run) < 1e3 * (np.nanmax(np.abs(record.y)) + 1.0)
     axes.plot(t, np.where(bounded, found.free_run, np.nan), linewidth=1, label=f"free-run ({fit_text(v.free_run_fit_percent)} %)")
     _mark_split(axes, result)
     axes.set(xlabel="time [s]", ylabel=record.output_axis, title=f"{_title(row)}: measured and predicted output ({_where(result)})")

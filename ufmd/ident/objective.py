@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ufmd.arx import regression_start, regressors
+from ufmd.arx import measured_rows, regression_start, regressors
 
 
 @dataclass(frozen=True)
@@ -49,7 +49,7 @@ class ArxStructure:
 
 @dataclass(frozen=True)
 class OneStepCost:
-    """The one-step MSE over the estimation rows [structure.start, stop), as a population cost."""
+    """The one-step MSE over the measured estimation rows in [structure.start, stop), as a population cost."""
 
     structure: ArxStructure
     rows: int
@@ -60,19 +60,24 @@ class OneStepCost:
 
     @classmethod
     def build(cls, u: np.ndarray, y: np.ndarray, structure: ArxStructure, stop: int) -> OneStepCost:
+        """Over the measured rows before `stop` (ufmd.arx.measured_rows): a row that needs an
+        output the rig did not measure is left out, not filled in."""
         start = structure.start
-        if stop - start <= structure.dimension:
+        rows = measured_rows(y, structure.na, structure.nb, structure.nk)
+        rows[max(stop, 0):] = False
+        count = int(np.count_nonzero(rows))
+        if count <= structure.dimension:
             raise ValueError(
-                f"{structure.label} has {structure.dimension} parameters but only {max(stop - start, 0)} "
+                f"{structure.label} has {structure.dimension} parameters but only {count} "
                 f"estimation rows (samples {start}..{stop - 1}): use a later split or a lower order"
             )
-        phi = regressors(u, y, structure.na, structure.nb, structure.nk)[start:stop]
-        target = np.asarray(y, dtype=float)[start:stop]
+        phi = regressors(u, y, structure.na, structure.nb, structure.nk)[rows]
+        target = np.asarray(y, dtype=float)[rows]
         q, r = np.linalg.qr(phi)
         z = q.T @ target
         orthogonal = target - q @ z
         theta, *_ = np.linalg.lstsq(phi, target, rcond=None)
-        return cls(structure, stop - start, r.T.copy(), z, float(orthogonal @ orthogonal), theta)
+        return cls(structure, count, r.T.copy(), z, float(orthogonal @ orthogonal), theta)
 
     def __call__(self, thetas: np.ndarray) -> np.ndarray:
         deviation = thetas @ self.r_transposed - self.z

@@ -116,6 +116,8 @@ def terminal_text(result: SweepResult) -> str:
 def _data_line(result: SweepResult) -> str:
     r, phases = result.record, result.phases
     treated = f", {r.treatment}" if r.treatment else ""
+    if r.unmeasured:
+        treated += f", {r.unmeasured_samples} without a measured output ({r.unmeasured}) and left out of every score"
     split = f" ({result.options.split.describe()})" if phases.validation is None else ""
     return (
         f"{r.source}: {r.samples} samples, u = {r.input_axis}, y = {r.output_axis}, Ts = {r.ts_s:g} s "
@@ -162,7 +164,8 @@ def json_document(result: SweepResult) -> dict[str, Any]:
     return _finite({
         "data": {"source": r.source, "samples": r.samples, "input": r.input_label, "output": r.output_label,
                  "input_unit": r.input_unit, "output_unit": r.output_unit, "ts_s": r.ts_s, "ts_origin": r.ts_origin,
-                 "treatment": r.treatment, "loop": r.loop, "loop_origin": r.loop_origin, "split": result.split,
+                 "treatment": r.treatment, "unmeasured": r.unmeasured_samples, "unmeasured_why": r.unmeasured,
+                 "loop": r.loop, "loop_origin": r.loop_origin, "split": result.split,
                  "validation": None if v is None else {"source": v.source, "samples": v.samples}},
         "feedback_test": None if f is None else {"statistic": f.statistic, "threshold": f.threshold, "lags": f.lags,
                                                  "bartlett_factor": f.bartlett_factor, "feedback": f.feedback},

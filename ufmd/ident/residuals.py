@@ -88,17 +88,30 @@ class CorrelationTest:
         )
 
 
+def centred(x: np.ndarray) -> tuple[np.ndarray, int]:
+    """x less its mean, with a missing (NaN) sample as 0, and how many samples are not missing:
+    a lagged product with a missing sample then adds nothing, and the sums are divided by the
+    samples there are."""
+    x = np.asarray(x, dtype=float)
+    measured = np.isfinite(x)
+    count = int(np.count_nonzero(measured))
+    if count == len(x):
+        return x - np.mean(x), count
+    return np.where(measured, x - (np.mean(x[measured]) if count else 0.0), 0.0), count
+
+
 def correlation_test(u: np.ndarray, e: np.ndarray, options: CorrelationOptions = CorrelationOptions()) -> CorrelationTest:
+    """`e` may miss samples (NaN: residuals of outputs the rig did not measure); see `centred`."""
     u = np.asarray(u, dtype=float) - np.mean(u)
-    e = np.asarray(e, dtype=float) - np.mean(e)
-    n = len(e)
-    if len(u) != n or n <= options.lags + 1:
+    e, n = centred(e)
+    if len(u) != len(e) or n <= options.lags + 1:
         raise ValueError(f"correlation test over {options.lags} lags needs more than {options.lags + 1} samples, got {n}")
     lags = np.arange(1, options.lags + 1)
     cross_lags = np.arange(-options.lags, options.lags + 1)
-    r_ee0, r_uu0 = float(e @ e) / n, float(u @ u) / n
-    auto = np.array([e[: n - t] @ e[t:] for t in lags]) / n
-    cross = np.array([u[: n - t] @ e[t:] if t >= 0 else u[-t:] @ e[: n + t] for t in cross_lags]) / n
+    length = len(e)
+    r_ee0, r_uu0 = float(e @ e) / n, float(u @ u) / length
+    auto = np.array([e[: length - t] @ e[t:] for t in lags]) / n
+    cross = np.array([u[: length - t] @ e[t:] if t >= 0 else u[-t:] @ e[: length + t] for t in cross_lags]) / n
     auto = auto / r_ee0 if r_ee0 > 0 else np.zeros_like(auto)
     scale = np.sqrt(r_uu0 * r_ee0)
     cross = cross / scale if scale > 0 else np.zeros_like(cross)

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from ufmd.arx import ArxModel, regression_start
+from ufmd.arx import ArxModel, measured_rows, regression_start
 from ufmd.ident.data import IoRecord
 from ufmd.ident.residuals import CorrelationOptions, CorrelationTest, correlation_test
 from ufmd.metrics import mse
@@ -205,12 +205,26 @@ def _one_step_span(phases: Phases, start: int) -> slice:
     return slice(max(phases.validation_from, start), phases.shown.samples)
 
 
+def _measured(record: IoRecord, model: ArxModel) -> np.ndarray:
+    """The samples whose one-step prediction and measurement exist (ufmd.arx.measured_rows)."""
+    return measured_rows(record.y, model.na, model.nb, model.nk)
+
+
 def validation_residuals(model: ArxModel, phases: Phases) -> tuple[np.ndarray, np.ndarray]:
-    """(u, one-step residuals) over the validation phase, as the correlation tests see them."""
+    """(u, one-step residuals) over the validation phase, as the correlation tests see them: a
+    residual that needs an output the rig did not measure is NaN, so that the lags stay in time."""
+    return _residuals(model, phases, outputs(model, phases.shown))
+
+
+def _residuals(model: ArxModel, phases: Phases, found: Outputs) -> tuple[np.ndarray, np.ndarray]:
     record = phases.shown
-    found = outputs(model, record)
     span = _one_step_span(phases, found.start)
-    return record.u[span], record.y[span] - found.one_step[span]
+    residuals = np.where(_measured(record, model), record.y - found.one_step, np.nan)
+    return record.u[span], residuals[span]
+
+
+def _scored(y: np.ndarray, y_hat: np.ndarray, where: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return y[where], y_hat[where]
 
 
 def validate(
@@ -219,29 +233,33 @@ def validate(
     correlation: CorrelationOptions = CorrelationOptions(),
     near_unit_radius: float = NEAR_UNIT_RADIUS,
 ) -> Validation:
+    """Every score on the measured samples only; the free runs go on through the others (their
+    input is known)."""
     estimation = outputs(model, phases.estimation)
     y, start, split = phases.estimation.y, estimation.start, phases.split
-    modelling = slice(start, split)
-    loss = mse(y[modelling], estimation.one_step[modelling])
-    aic, fpe, mdl = criteria(loss, split - start, model.na + model.nb)
+    before_split = np.arange(len(y)) < split
+    modelling = _scored(y, estimation.one_step, _measured(phases.estimation, model) & before_split)
+    loss = mse(*modelling)
+    aic, fpe, mdl = criteria(loss, len(modelling[0]), model.na + model.nb)
     shown = estimation if phases.validation is None else outputs(model, phases.validation)
     record = phases.shown
-    one_step = _one_step_span(phases, start)
-    free_run = slice(phases.validation_from, record.samples)
-    residuals = record.y[one_step] - shown.one_step[one_step]
+    after_split = np.arange(record.samples) >= phases.validation_from
+    one_step = _scored(record.y, shown.one_step, _measured(record, model) & after_split)
+    free_run = _scored(record.y, shown.free_run, np.isfinite(record.y) & after_split)
+    u, residuals = _residuals(model, phases, shown)
     return Validation(
         split=split,
         start=start,
         modelling_mse=loss,
-        validation_mse=mse(record.y[one_step], shown.one_step[one_step]),
-        one_step_fit_percent=fit_percent(record.y[one_step], shown.one_step[one_step]),
-        free_run_fit_percent=fit_percent(record.y[free_run], shown.free_run[free_run]),
-        modelling_one_step_fit_percent=fit_percent(y[modelling], estimation.one_step[modelling]),
-        modelling_free_run_fit_percent=fit_percent(y[:split], estimation.free_run[:split]),
+        validation_mse=mse(*one_step),
+        one_step_fit_percent=fit_percent(*one_step),
+        free_run_fit_percent=fit_percent(*free_run),
+        modelling_one_step_fit_percent=fit_percent(*modelling),
+        modelling_free_run_fit_percent=fit_percent(*_scored(y, estimation.free_run, np.isfinite(y) & before_split)),
         aic=aic,
         fpe=fpe,
         mdl=mdl,
-        correlation=correlation_test(record.u[one_step], residuals, correlation),
+        correlation=correlation_test(u, residuals, correlation),
         poles=model.poles(),
         zeros=model.zeros(),
         near_unit_radius=near_unit_radius,
