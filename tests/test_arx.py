@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hal_sim.plant import ArxPlant
-from ufmd.arx import PAPER_FPA2, ArxModel, ModelError, ModelWarning, load_model, regressors
+from ufmd.arx import PAPER_FPA2, ArxModel, ModelError, ModelWarning, load_model, measured_rows, regressors
 
 
 def stable_models():
@@ -163,3 +163,13 @@ def test_resampling_refuses_what_has_no_zoh_equivalent():
         ArxModel(a=(-0.5,), b=(1.0, 1.0)).resampled(0.005)
     with pytest.raises(ModelError, match="whole number"):
         ArxModel(a=(-0.5,), b=(1.0,), nk=2, ts_s=0.01).resampled(0.003)
+
+
+def test_the_measured_rows_leave_out_each_row_that_needs_an_unmeasured_output():
+    y = np.arange(12, dtype=float)
+    y[6] = np.nan
+    rows = measured_rows(y, na=2, nb=3, nk=1)
+    # from regression_start (3: u(k-3) is the oldest input) on, but not row 6 (y(6) itself) nor
+    # rows 7 and 8 (y(6) is their first and second lag)
+    assert np.flatnonzero(rows).tolist() == [3, 4, 5, 9, 10, 11]
+    assert measured_rows(y[:2], na=2, nb=3, nk=1).tolist() == [False, False]

@@ -64,6 +64,23 @@ def test_white_residuals_are_unbiased_and_coloured_ones_biased():
     assert correlation_test(u, e, CorrelationOptions(lags=5, level=0.99)).cross_lags.tolist() == list(range(-5, 6))
 
 
+def test_missing_residuals_keep_the_lags_in_time_and_the_verdicts():
+    """A residual of an output the rig did not measure is NaN: the lagged products with it add
+    nothing, the sums are over the residuals there are, and a lag is still a lag in time."""
+    rng = np.random.default_rng(3)
+    u, e = rng.standard_normal(600), rng.standard_normal(600)
+    missing = rng.choice(600, 30, replace=False)
+    gappy = e.copy()
+    gappy[missing] = np.nan
+    white = correlation_test(u, gappy)
+    assert white.samples == 570 and white.band == pytest.approx(1.959964 / math.sqrt(570), rel=1e-6)
+    assert white.unbiased and np.all(np.isfinite(white.auto)) and np.all(np.isfinite(white.cross))
+    leaking = e + 0.5 * np.roll(u, 3)
+    leaking[missing] = np.nan
+    found = correlation_test(u, leaking)
+    assert not found.cross_uncorrelated and found.cross_lags[np.argmax(np.abs(found.cross))] == 3
+
+
 def test_validation_of_the_true_model_on_its_own_noise_free_data():
     model = PRESETS["paper-fpa2"]
     u = prbs(800, 1.0, 10, seed=0)
