@@ -107,6 +107,11 @@ CASES = (
     Case("check-config of a Latin-1 file", ("check-config", "{dir}/latin1.toml"), 2, r"latin1\.toml: line 1: byte 0xe9"),
     Case("check-config of a wrong value", ("check-config", "{dir}/six.toml"), 2, r"\[gains\] kp = 'six': expected a number"),
     Case("check-config of a good file (prints ok)", ("check-config", "systemd/ufmd-sim.toml"), 0, r": ok \("),
+    Case("check-config with an operator group this machine lacks", ("check-config", "{dir}/nogroup.toml"), 2,
+         r"nogroup\.toml: \[bus\] operator_group = 'no-such-group-ufmd': no such group on this machine"),
+    Case("run with an operator group this machine lacks (before the rig is touched)",
+         ("run", "--sim", "--config", "{dir}/nogroup.toml", "--state-dir", "{dir}/nogroup"), 2,
+         r"operator_group = 'no-such-group-ufmd': no such group on this machine", leaves_no="nogroup"),
     Case("run --virtual-time without --duration", ("run", "--sim", "--virtual-time"), 2, r"needs --duration"),
     Case("run with a negative duration", ("run", "--sim", "--duration", "-1"), 2, r"'-1': expected a number > 0"),
     Case("run --gains of a Latin-1 file", ("run", "--sim", "--virtual-time", "--duration", "1", "--gains",
@@ -173,6 +178,8 @@ def fixtures() -> Iterator[Fixtures]:
         folder = Path(tmp)
         (folder / "latin1.toml").write_bytes("# réglage\n[gains]\nkp = 6.0\n".encode("latin-1"))
         (folder / "six.toml").write_text("[gains]\nkp = 'six'\n")
+        (folder / "nogroup.toml").write_text(f'[bus]\noperator_socket = "{folder}/operator.sock"\n'
+                                             'operator_group = "no-such-group-ufmd"\n')
         (folder / "notes").mkdir()
         (folder / "notes" / "notes.txt").write_text("mine\n")
         recorded = subprocess.run([sys.executable, "-m", "ufmd", "run", "--sim", "--virtual-time", "--duration", "8",

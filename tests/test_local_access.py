@@ -26,7 +26,7 @@ import zenoh
 from daemon_process import REPO, DaemonProcess, free_port, running_daemon, wait_for
 from ufmd.bus_config import BusConfig, Keys
 from ufmd.client import AccessDenied
-from ufmd.local_access import add_operator_socket, grant_socket, group_id
+from ufmd.local_access import add_operator_socket, grant_socket
 from ufmd.pid import PidGains
 
 NOBODY = 65534
@@ -179,9 +179,10 @@ def test_bad_operator_settings_are_refused_with_where():
         BusConfig(operator_socket="run/ufmd.sock")
     with pytest.raises(ValueError, match="operator_group = 'ops': needs operator_socket"):
         BusConfig(operator_group="ops")
-    with pytest.raises(ValueError, match=r"\[bus\] operator_group = 'no-such-group-ufmd': no such group"):
-        group_id("no-such-group-ufmd")
-    assert group_id("4242") == 4242
+    with pytest.raises(ValueError, match=r"\[bus\] operator_group = 'no-such-group-ufmd': no such group on this machine"):
+        BusConfig(operator_socket="/run/ufmd/operator.sock", operator_group="no-such-group-ufmd").operator_gid()
+    assert BusConfig(operator_socket="/run/ufmd/operator.sock", operator_group="4242").operator_gid() == 4242
+    assert BusConfig().operator_gid() is None
 
 
 def test_without_a_setgid_directory_the_socket_is_given_to_the_group(tmp_path):

@@ -3,6 +3,7 @@ clients agree on, with no Zenoh in it (a module that only needs the names import
 
 from __future__ import annotations
 
+import grp
 import re
 import socket
 from dataclasses import dataclass
@@ -58,6 +59,19 @@ class BusConfig:
     @property
     def key_prefix(self) -> str:
         return self.prefix or f"ufm/{self.rig_id}"
+
+    def operator_gid(self) -> int | None:
+        """The operator group's id on this machine (by name or number: `ufmd-operators`,
+        `4242`); None without one (the socket takes its directory's group)."""
+        group = self.operator_group
+        if not group:
+            return None
+        if group.isdigit():
+            return int(group)
+        try:
+            return grp.getgrnam(group).gr_gid
+        except KeyError:
+            raise ValueError(f"[bus] operator_group = {group!r}: no such group on this machine") from None
 
     @property
     def operator_endpoint(self) -> str:

@@ -165,6 +165,17 @@ def load(path: str | Path) -> Config:
     return parse(read_text(path, ConfigError), str(path))
 
 
+def check_on_this_machine(config: Config) -> None:
+    """What only the machine the daemon runs on can say: that its operator group exists
+    (refused before the rig is touched, and by `ufmd check-config` on the rig PC)."""
+    if not config.bus.enabled:
+        return
+    try:
+        config.bus.operator_gid()
+    except ValueError as exc:
+        raise ConfigError(f"{config.source}: {exc}") from None
+
+
 def load_gains_file(path: str | Path) -> PidGains:
     """The [gains] table of a file (a gains file from `ufmd tune`, or a whole configuration)."""
     path = Path(path)

@@ -182,6 +182,7 @@ def _run_virtual(config: Config, options: RunOptions, stop: StopRequest, out: Te
 
 
 def _run_real_time(config: Config, options: RunOptions, stop: StopRequest, out: TextIO) -> int:
+    config_mod.check_on_this_machine(config)
     store = _state_store(config)
     last_end = store.last_end() if store else NOT_RECORDED
     starting = _starting_gains(config, store, options)

@@ -12,7 +12,6 @@ request came from one of them.
 
 from __future__ import annotations
 
-import grp
 import json
 import os
 import pwd
@@ -66,16 +65,6 @@ def add_operator_socket(config: zenoh.Config, bus_config: BusConfig) -> None:
         config.insert_json5("access_control", json.dumps(access_control(Keys(bus_config.key_prefix))))
 
 
-def group_id(group: str) -> int:
-    """A group by name or number (`ufmd-operators`, `4242`)."""
-    if group.isdigit():
-        return int(group)
-    try:
-        return grp.getgrnam(group).gr_gid
-    except KeyError:
-        raise ValueError(f"[bus] operator_group = {group!r}: no such group") from None
-
-
 def grant_socket(bus_config: BusConfig) -> None:
     """The socket file, made by Zenoh as the session opened (with the process's umask: under
     the unit's 0077 no one else could open it until now), opened to its group with mode 0660.
@@ -83,8 +72,8 @@ def grant_socket(bus_config: BusConfig) -> None:
     filter forbids chown, which only serves where that is not set up."""
     path = Path(bus_config.operator_socket)
     try:
-        if bus_config.operator_group:
-            gid = group_id(bus_config.operator_group)
+        gid = bus_config.operator_gid()
+        if gid is not None:
             if path.stat().st_gid != gid:
                 os.chown(path, -1, gid)
         os.chmod(path, SOCKET_MODE)

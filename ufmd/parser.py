@@ -255,6 +255,7 @@ def _cmd_check_config(args: argparse.Namespace) -> int:
     from ufmd import config as config_mod
 
     config = config_mod.load(args.file)
+    config_mod.check_on_this_machine(config)
     print(f"{args.file}: ok (backend {config.hal.backend}, period {config.loop.period_s:g} s)")
     return EXIT_OK
 
