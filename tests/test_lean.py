@@ -100,3 +100,15 @@ def test_the_running_daemon_maps_no_offline_library_and_its_control_process_no_z
         assert [lib for lib in libs if any(name in lib for name in OFFLINE_LIBRARIES)] == []
     assert [lib for lib in control_libs if "zenoh" in lib] == []
     assert any("zenoh" in lib for lib in bus_libs)
+
+
+def test_the_bus_process_runs_blas_on_one_thread(tmp_path):
+    """Each gain set's prediction makes a few tiny BLAS calls, after which OpenBLAS's pool
+    spins its threads: with the pool, 10 gain sets a second cost the bus a core of the rig
+    PC's two. OpenBLAS reads its thread count as numpy loads, so the daemon sets it at the spawn."""
+    with running_daemon(tmp_path) as daemon, daemon.client() as client:
+        client.set_gains(PidGains(5.0, 4.0, 0.6))
+        control = daemon.proc.pid
+        (bus,) = Path(f"/proc/{control}/task/{control}/children").read_text().split()
+        environment = Path(f"/proc/{bus}/environ").read_bytes().split(b"\0")
+    assert b"OPENBLAS_NUM_THREADS=1" in environment

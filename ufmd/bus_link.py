@@ -23,6 +23,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import logging
+import os
 import subprocess
 import sys
 import time
@@ -302,6 +303,13 @@ def loop_status(loop: ControlLoop) -> dict[str, Any]:
     }
 
 
+#: BLAS on one thread in the bus process. Its linear algebra is a few tiny matrices per gain
+#: set's prediction (ufmd.predict: the model's poles, the link's expm), and OpenBLAS's pool spins
+#: its threads after each call: at 10 gain sets a second that doubled the bus's CPU, a core of
+#: the rig PC's two. Read by OpenBLAS as numpy and scipy load, hence set at the spawn.
+BUS_ENVIRONMENT = {"OPENBLAS_NUM_THREADS": "1"}
+
+
 class BusProcess:
     """The bus process: started with the daemon's setup, watched, restarted, stopped."""
 
@@ -324,7 +332,8 @@ class BusProcess:
         # A process group of its own: Ctrl-C at the terminal signals the daemon's group, and the
         # daemon, not this child (which may still be importing Zenoh), decides when the bus goes.
         kept = (theirs.fileno(), self.ring.fd) + ((self.lock_fd,) if self.lock_fd >= 0 else ())
-        self.proc = subprocess.Popen(command, pass_fds=kept, stdin=subprocess.DEVNULL, process_group=0)
+        self.proc = subprocess.Popen(command, pass_fds=kept, stdin=subprocess.DEVNULL, process_group=0,
+                                     env={**os.environ, **BUS_ENVIRONMENT})
         theirs.close()
         self.starts += 1
         deadline = time.monotonic() + timeout_s
