@@ -103,7 +103,12 @@ def test_a_flood_of_requests_is_answered_and_the_loop_keeps_its_period(tmp_path)
         status = client.status()
         return status["cycle"], status["loop"]["missed_periods"]
 
-    with running_daemon(tmp_path) as daemon, daemon.client(timeout_s=10.0) as client:
+    # The status's cycle is the control process's latest snapshot, sent every status interval:
+    # at the default 1 s, two snapshots a 1.1 s flood apart can be 100 cycles apart (found so).
+    # At 0.1 s each end is off by at most 10 cycles, which 10 % of the flood's cycles covers.
+    config = tmp_path / "ufmd.toml"
+    config.write_text("[daemon]\nstatus_interval_s = 0.1\n")
+    with running_daemon(tmp_path, "--config", str(config)) as daemon, daemon.client(timeout_s=10.0) as client:
         # A quiet second first: what this machine's own stalls cost the loop, for comparison.
         quiet_start = grid_and_missed(client)
         time.sleep(1.0)
