@@ -3,10 +3,16 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 
 from ufmd.config import Config
 from ufmd.daemon import System, build_system
 from ufmd.loop import ControlLoop
+
+
+#: The reason of the fault an injected 0.5 rad encoder jump gives on a running rig: the jump plus
+#: what the arm itself moved in that cycle (a few mrad), so +0.49.. or +0.50.. rad.
+HALF_RADIAN_JUMP = re.compile(r"hub angle jumped \+0\.(49|50)\d* rad")
 
 
 def sim_system(running: bool = True, **sections) -> System:

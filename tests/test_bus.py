@@ -11,6 +11,7 @@ import pytest
 import zenoh
 
 from daemon_process import running_daemon, wait_for
+from rig import HALF_RADIAN_JUMP
 from ufmd import messages
 from ufmd.pid import PidGains
 from ufmd.telemetry_schema import FIELDS, TELEMETRY_VERSION
@@ -208,7 +209,7 @@ def test_a_fault_is_published_at_once_in_status_and_telemetry_and_reset_works_ov
 
         batch = wait_for(faulted_batch, 20.0, "a telemetry batch with the fault")
         first = batch["state"].index(3)
-        assert batch["fault"].startswith("hub angle jumped +0.5") and batch["u"][first] == 0.0
+        assert HALF_RADIAN_JUMP.match(batch["fault"]) and batch["u"][first] == 0.0
         assert batch["t"][first] == pytest.approx(8.0, abs=0.011)  # the detecting cycle's own sample
 
         def fault_status():

@@ -15,6 +15,7 @@ import pytest
 
 from browser import DashboardProcess, missing_browser, open_browser, select_option, until
 from daemon_process import free_port, running_daemon
+from rig import HALF_RADIAN_JUMP
 
 pytestmark = pytest.mark.skipif(bool(missing_browser()), reason=missing_browser() or "-")
 
@@ -133,7 +134,7 @@ def test_a_fault_shows_its_banner_and_reset_clears_it(driver, endpoint, tmp_path
     without_daemon(driver)
     with running_daemon(tmp_path, "--config", str(config), "--listen", endpoint, endpoint=endpoint, state="FAULT"):
         until(driver, lambda d: shows_state(d, "FAULT"), PAGE_S, "the banner says FAULT")
-        assert text(driver, "fault").startswith("fault: hub angle jumped +0.5")
+        assert HALF_RADIAN_JUMP.match(text(driver, "fault").removeprefix("fault: "))
         assert "FAULT" in driver.find_element("id", "banner").get_attribute("class")
         driver.save_screenshot(str(tmp_path / "fault-banner.png"))
         driver.find_element("id", "cmd-start").click()

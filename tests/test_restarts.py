@@ -10,6 +10,7 @@ import signal
 import pytest
 
 from daemon_process import running_daemon, wait_for
+from rig import HALF_RADIAN_JUMP
 from ufmd.store import StateStore
 
 
@@ -44,7 +45,7 @@ def test_a_fault_keeps_the_daemon_up_and_the_next_start_idle(tmp_path):
     config.write_text('[[sim.faults]]\nkind = "encoder-jump"\nat_s = 3.0\nrad = 0.5\n')
     with running_daemon(tmp_path, "--config", str(config), state="FAULT") as daemon, daemon.client() as client:
         status = client.status()
-        assert status["fault"].startswith("hub angle jumped +0.5") and status["output_volts"] == 0.0
+        assert HALF_RADIAN_JUMP.match(status["fault"]) and status["output_volts"] == 0.0
         assert daemon.proc.poll() is None
     assert daemon.proc.returncode == 1 and run_record(tmp_path)["end"] == "in FAULT"
     assert "ufmd: stopped, output safe (0 V, confirmed by the sim device)" in daemon.output()

@@ -25,6 +25,7 @@ import re
 import pytest
 
 import systemd_container
+from rig import HALF_RADIAN_JUMP
 from systemd_container import CLIENT_OPTIONS, UFMD
 
 pytestmark = pytest.mark.skipif(
@@ -134,7 +135,7 @@ def test_the_shipped_unit_latches_faults_restarts_idle_and_stops_cleanly_under_s
     later = re.search(r"5 s later: state (\w+), pid (\d+) -> (\d+), restarts (\d+), (\w+)", fault)
     assert later and later.group(1) == "FAULT" and later.group(2) == later.group(3), output
     assert later.group(4) == "0" and later.group(5) == "active", output
-    assert '"fault": "hub angle jumped +0.5' in fault and '"output_volts": 0.0' in fault, output
+    assert re.search('"fault": "' + HALF_RADIAN_JUMP.pattern, fault) and '"output_volts": 0.0' in fault, output
     assert "start exit: 1" in fault, output  # refused in FAULT
 
     reset = section(output, "reset")
