@@ -163,11 +163,14 @@ def _record(path: Path, table: Table, selection: Selection, ts_s: float | None) 
             raise DataError(f"{path}: input and output are the same column '{table.labels[i_u]}'")
     u = _finite_values(path, table, i_u)
     if _is_recording(table) and time_index is not None:
+        label = table.labels[time_index]
+        t = table.columns[time_index].values(path)
+        median_s = _median_step(path, t, label)
         if ts_s is None and table.metadata.ts_s is None:
-            period, origin = _median_step(path, table, time_index)
+            period, origin = median_s, f"time column '{label}', its median step"
         else:
             period, origin = _period(path, table, None, ts_s)
-        u, y, unmeasured = _on_cycle_grid(path, table, time_index, period, u, table.columns[i_y].values(path))
+        u, y, unmeasured = _on_cycle_grid(path, label, t, period, u, table.columns[i_y].values(path))
     else:
         y, unmeasured = _finite_values(path, table, i_y), ""
         period, origin = _period(path, table, time_index, ts_s)
@@ -186,25 +189,13 @@ def _is_recording(table: Table) -> bool:
     return {f.name for f in FIELDS} <= {c.name for c in table.columns}
 
 
-def _median_step(path: Path, table: Table, time_index: int) -> tuple[float, str]:
-    label = table.labels[time_index]
-    steps = np.diff(table.columns[time_index].values(path))
-    period = float(np.median(steps)) if steps.size and np.all(np.isfinite(steps)) else math.nan
-    if not period > 0:
-        raise DataError(f"{path}: time column '{label}' gives no sampling period: give it with --ts SECONDS")
-    return period, f"time column '{label}', its median step"
-
-
 def _on_cycle_grid(
-    path: Path, table: Table, time_index: int, ts_s: float, u: np.ndarray, y: np.ndarray
+    path: Path, label: str, t: np.ndarray, ts_s: float, u: np.ndarray, y: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, str]:
-    """u and y of a recording at every cycle of its grid. A cycle the loop skipped (a late wake,
-    counted as a missed period) has no row: its output was not measured (NaN) and its input is
-    the last one written, which the DAC held. A cycle without a sample has a row with y NaN."""
-    label = table.labels[time_index]
-    t = table.columns[time_index].values(path)
-    if len(t) < 2 or not np.all(np.isfinite(t)):
-        raise DataError(f"{path}: time column '{label}' has fewer than two finite samples")
+    """u and y of a recording at every cycle of its grid (`t`: its time column, checked by
+    `_median_step`). A cycle the loop skipped (a late wake, counted as a missed period) has no
+    row: its output was not measured (NaN) and its input is the last one written, which the DAC
+    held. A cycle without a sample has a row with y NaN."""
     cycles = np.rint((t - t[0]) / ts_s).astype(np.int64)
     off_grid = np.flatnonzero(np.abs(t - t[0] - cycles * ts_s) > TIME_STEP_TOLERANCE * ts_s)
     if off_grid.size:
@@ -301,13 +292,20 @@ def _period(path: Path, table: Table, time_index: int | None, ts_s: float | None
     )
 
 
-def _period_of_time(path: Path, t: np.ndarray, label: str) -> float:
+def _median_step(path: Path, t: np.ndarray, label: str) -> float:
+    """The time column's median step: at least two finite samples, increasing."""
     steps = np.diff(t)
     if steps.size == 0 or not np.all(np.isfinite(steps)):
         raise DataError(f"{path}: time column '{label}' has fewer than two finite samples")
     period = float(np.median(steps))
     if not period > 0:
         raise DataError(f"{path}: time column '{label}' does not increase")
+    return period
+
+
+def _period_of_time(path: Path, t: np.ndarray, label: str) -> float:
+    period = _median_step(path, t, label)
+    steps = np.diff(t)
     worst = float(np.max(np.abs(steps - period)))
     if worst > TIME_STEP_TOLERANCE * period:
         raise DataError(

@@ -213,13 +213,13 @@ def _measured(record: IoRecord, model: ArxModel) -> np.ndarray:
 def validation_residuals(model: ArxModel, phases: Phases) -> tuple[np.ndarray, np.ndarray]:
     """(u, one-step residuals) over the validation phase, as the correlation tests see them: a
     residual that needs an output the rig did not measure is NaN, so that the lags stay in time."""
-    return _residuals(model, phases, outputs(model, phases.shown))
+    return _residuals(phases, outputs(model, phases.shown), _measured(phases.shown, model))
 
 
-def _residuals(model: ArxModel, phases: Phases, found: Outputs) -> tuple[np.ndarray, np.ndarray]:
+def _residuals(phases: Phases, found: Outputs, measured: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     record = phases.shown
     span = _one_step_span(phases, found.start)
-    residuals = np.where(_measured(record, model), record.y - found.one_step, np.nan)
+    residuals = np.where(measured, record.y - found.one_step, np.nan)
     return record.u[span], residuals[span]
 
 
@@ -238,15 +238,17 @@ def validate(
     estimation = outputs(model, phases.estimation)
     y, start, split = phases.estimation.y, estimation.start, phases.split
     before_split = np.arange(len(y)) < split
-    modelling = _scored(y, estimation.one_step, _measured(phases.estimation, model) & before_split)
+    measured = _measured(phases.estimation, model)
+    modelling = _scored(y, estimation.one_step, measured & before_split)
     loss = mse(*modelling)
     aic, fpe, mdl = criteria(loss, len(modelling[0]), model.na + model.nb)
     shown = estimation if phases.validation is None else outputs(model, phases.validation)
     record = phases.shown
+    shown_measured = measured if phases.validation is None else _measured(record, model)
     after_split = np.arange(record.samples) >= phases.validation_from
-    one_step = _scored(record.y, shown.one_step, _measured(record, model) & after_split)
+    one_step = _scored(record.y, shown.one_step, shown_measured & after_split)
     free_run = _scored(record.y, shown.free_run, np.isfinite(record.y) & after_split)
-    u, residuals = _residuals(model, phases, shown)
+    u, residuals = _residuals(phases, shown, shown_measured)
     return Validation(
         split=split,
         start=start,
