@@ -2,15 +2,16 @@ from __future__ import annotations
 
 import math
 import warnings
+from fractions import Fraction
 
 import numpy as np
 import pytest
 import scipy.signal
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from hal_sim.plant import ArxPlant
-from ufmd.arx import PAPER_FPA2, ArxModel, ModelError, ModelWarning, load_model, measured_rows, regressors
+from ufmd.arx import OVERFLOWING_OUTPUT, PAPER_FPA2, ArxModel, ModelError, ModelWarning, load_model, measured_rows, regressors
 
 
 def stable_models():
@@ -35,7 +36,26 @@ def test_simulation_is_lfilter_and_the_plant_steps_the_same(model, seed):
     np.testing.assert_allclose(stepped, expected, rtol=1e-9, atol=1e-9)
 
 
-@settings(max_examples=60, deadline=None)
+SMALLEST_SUBNORMAL = Fraction(2) ** -1074
+
+
+def misses_of_the_difference_equation(model: ArxModel, u: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """At each sample, |y(k) + sum a_i y(k-i) - sum b_j u(k-nk-j+1)| in exact arithmetic, in
+    units of the rounding of the equation's terms (eps times the sum of their sizes, and the
+    smallest subnormal for each term that underflows): what rounding alone can explain is a few
+    units (the sample-by-sample recursion misses by less than one)."""
+    a, b = [Fraction(v) for v in model.a], [Fraction(v) for v in model.b]
+    ys, us = [Fraction(v) for v in y.tolist()], [Fraction(v) for v in u.tolist()]
+    units = np.zeros(len(y))
+    for k in range(len(y)):
+        terms = [ys[k]] + [a_i * ys[k - i] for i, a_i in enumerate(a, 1) if k - i >= 0]
+        inputs = [b_j * us[k - model.nk - j] for j, b_j in enumerate(b) if k - model.nk - j >= 0]
+        unit = np.finfo(float).eps * sum(abs(t) for t in terms + inputs) + len(terms + inputs) * SMALLEST_SUBNORMAL
+        units[k] = float(abs(sum(terms) - sum(inputs)) / unit)
+    return units
+
+
+@settings(max_examples=40, deadline=None)
 @given(
     st.lists(st.floats(-1.2, 1.2), min_size=1, max_size=10),
     st.lists(st.floats(-2, 2), min_size=1, max_size=10),
@@ -43,14 +63,26 @@ def test_simulation_is_lfilter_and_the_plant_steps_the_same(model, seed):
     st.sampled_from([1, 2, 127, 128, 129, 700]),
     st.integers(0, 2**32 - 1),
 )
-def test_the_blocked_free_run_is_lfilter_across_block_edges_for_any_order(poles, b, nk, samples, seed):
-    """Poles up to 1.2 (unstable ones included) and na up to 10, over lengths on either side of
-    the free run's block: the same outputs as scipy.signal.lfilter, relative to their size."""
+@example(poles=[1.0, 1.0, 1.0], b=[1.0], nk=0, samples=700, seed=0)
+@example(poles=[1.0] * 5, b=[1.0], nk=1, samples=700, seed=0)
+@example(poles=[1.2] * 10, b=[1.0, -0.5], nk=1, samples=700, seed=0)
+@example(poles=[0.9986, 0.9264], b=[0.0003741, 0.0007799], nk=1, samples=700, seed=0)
+@example(poles=[3.0, -2.9, 2.5], b=[1.0], nk=1, samples=700, seed=0)
+def test_a_free_run_meets_its_difference_equation_to_rounding_for_any_order(poles, b, nk, samples, seed):
+    """Poles up to 1.2 (unstable and repeated ones included; the last example's overflow), na up
+    to 10, lengths on either side of the free run's block: every sample meets the ARX equation
+    as closely as the recursion scipy.signal.lfilter runs does, until the output is too large
+    to mean more than "unstable". (Where clustered poles make the output ill-conditioned, no
+    method's output is close to the exact one; this is the property such methods share.)"""
     model = ArxModel(tuple(np.real(np.poly(poles))[1:]), tuple(b), nk)
     u = np.random.default_rng(seed).normal(size=samples)
-    expected = scipy.signal.lfilter(model.numerator, model.denominator, u)
-    scale = np.maximum.accumulate(np.abs(expected)) + 1.0
-    np.testing.assert_allclose(model.simulate(u) / scale, expected / scale, rtol=0, atol=1e-9)
+    y = model.simulate(u)
+    finite = np.isfinite(y)
+    end = samples if finite.all() else int(np.argmin(finite))
+    if end < samples:
+        assert np.max(np.abs(y[:end])) > OVERFLOWING_OUTPUT and not finite[end:].any()
+    units_allowed = model.na + model.nb + 4
+    assert np.max(misses_of_the_difference_equation(model, u[:end], y[:end]), initial=0.0) <= units_allowed
 
 
 def test_a_free_run_of_the_rigs_near_unit_pole_model_over_a_long_record_is_lfilter():

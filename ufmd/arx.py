@@ -306,34 +306,91 @@ def measured_rows(y: np.ndarray, na: int, nb: int, nk: int) -> np.ndarray:
     return rows
 
 
-#: Samples per block of `_all_pole_response`: long enough that the blocks' sequential part is
+#: Samples per block of `_blocked_response`: long enough that the blocks' sequential part is
 #: short, short enough that the block matrix (its square) stays small.
 FREE_RUN_BLOCK_SAMPLES = 128
 
+#: How far a free run may miss its difference equation, in units of the rounding of the
+#: equation's own terms (eps * (|x(k)| + |y(k)| + sum |a_i y(k-i)|)); the sample-by-sample
+#: recursion misses it by less than one such unit.
+RESIDUAL_ROUNDING_UNITS = 2.0
+
+#: An output beyond this has no use but to say the model is unstable; a free run may overflow
+#: (become inf or nan) once its outputs have passed it, whichever way it is computed.
+OVERFLOWING_OUTPUT = 1e250
+
 
 def _all_pole_response(a: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """y(k) = x(k) - a1 y(k-1) - ... - a_na y(k-na) from rest, one block of K samples at a time.
+    """y(k) = x(k) - a1 y(k-1) - ... - a_na y(k-na) from rest, to the accuracy of the
+    sample-by-sample recursion scipy.signal.lfilter runs (done here because importing
+    scipy.signal costs the identify command about a second).
 
-    Within a block, y = T x + G s: T is the lower-triangular Toeplitz matrix of the impulse
-    response over K samples, G the response to the block's starting state s (the last na outputs
-    before it). So the whole record's zero-state parts are one matrix product and only the
-    states go block by block. This is the recursion scipy.signal.lfilter runs, to rounding; it
-    is done here because importing scipy.signal costs the identify command about a second.
+    The blocked solve is fast but its rounding grows with the block's response to its starting
+    state, which for clustered poles near or beyond the unit circle is large. One step of
+    iterative refinement brings it back to the recursion's accuracy for every model whose block
+    responses are not hopeless; the residual then says whether it did, and the plain recursion
+    answers the rest.
     """
     na, n = len(a), len(x)
     if na == 0 or n == 0:
         return x.copy()
-    k = max(FREE_RUN_BLOCK_SAMPLES, na)
     with np.errstate(over="ignore", invalid="ignore"):
-        impulse, from_state = _block_responses(a, k)
-        offsets = np.subtract.outer(np.arange(k), np.arange(k))
-        toeplitz = np.where(offsets >= 0, impulse[np.maximum(offsets, 0)], 0.0)
-        blocks = -(-n // k)
-        padded = np.zeros(blocks * k)
-        padded[:n] = x
-        y = padded.reshape(blocks, k) @ toeplitz.T
-        for j in range(1, blocks):
-            y[j] += from_state @ y[j - 1, ::-1][:na]
+        y = _blocked_response(a, x)
+        y += _blocked_response(a, _residual(a, x, y))
+        if _solves_to_rounding(a, x, y):
+            return y
+    return _sample_recursion(a, x)
+
+
+def _residual(a: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """x(k) - (y(k) + a1 y(k-1) + ... + a_na y(k-na)): how far y misses the equation."""
+    return x - np.convolve(np.concatenate(([1.0], a)), y)[: len(x)]
+
+
+def _solves_to_rounding(a: np.ndarray, x: np.ndarray, y: np.ndarray) -> bool:
+    """Whether y meets its equation to rounding at every sample before the first that
+    overflowed, and overflowed only beyond `OVERFLOWING_OUTPUT`."""
+    finite = np.isfinite(y)
+    end = len(y) if finite.all() else int(np.argmin(finite))
+    if end < len(y) and not np.max(np.abs(y[:end]), initial=0.0) > OVERFLOWING_OUTPUT:
+        return False
+    x, y = x[:end], y[:end]
+    terms = np.abs(x) + np.convolve(np.concatenate(([1.0], np.abs(a))), np.abs(y))[:end]
+    allowed = RESIDUAL_ROUNDING_UNITS * np.finfo(float).eps * terms
+    return bool(np.all(np.abs(_residual(a, x, y)) <= allowed))
+
+
+def _sample_recursion(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    na = len(a)
+    reversed_a = [float(v) for v in a[::-1]]
+    y = [0.0] * (na + len(x))
+    for k, x_k in enumerate(x.tolist()):
+        total = x_k
+        for a_i, y_past in zip(reversed_a, y[k : k + na]):
+            total -= a_i * y_past
+        y[na + k] = total
+    return np.array(y[na:])
+
+
+def _blocked_response(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """The all-pole response one block of K samples at a time.
+
+    Within a block, y = T x + G s: T is the lower-triangular Toeplitz matrix of the impulse
+    response over K samples, G the response to the block's starting state s (the last na outputs
+    before it). So the whole record's zero-state parts are one matrix product and only the
+    states go block by block.
+    """
+    na, n = len(a), len(x)
+    k = max(FREE_RUN_BLOCK_SAMPLES, na)
+    impulse, from_state = _block_responses(a, k)
+    offsets = np.subtract.outer(np.arange(k), np.arange(k))
+    toeplitz = np.where(offsets >= 0, impulse[np.maximum(offsets, 0)], 0.0)
+    blocks = -(-n // k)
+    padded = np.zeros(blocks * k)
+    padded[:n] = x
+    y = padded.reshape(blocks, k) @ toeplitz.T
+    for j in range(1, blocks):
+        y[j] += from_state @ y[j - 1, ::-1][:na]
     return y.reshape(-1)[:n]
 
 
