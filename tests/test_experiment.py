@@ -169,7 +169,7 @@ def test_open_loop_the_experiment_ends_disarmed_with_the_output_safe():
     assert np.all(record["state"][:100] == State.RUNNING) and np.all(record["state"][100:] == State.IDLE)
     assert np.all(record["u_volts"][100:] == 0.0) and system.hal.output_is_safe
     assert np.all(np.isnan(record["excitation_volts"][100:]))
-    events = [loop.events.get_nowait().text for _ in range(loop.events.qsize())]
+    events = [event.text for event in loop.events.take()[0]]
     assert "experiment steps done: disarmed, the output safe" in events
 
 
@@ -331,7 +331,7 @@ def test_a_fault_during_an_experiment_latches_and_makes_the_output_safe():
     assert np.all(record["u_volts"][faulted:] == 0.0) and system.hal.output_is_safe
     assert np.all(np.isnan(record["excitation_volts"][faulted:]))
     assert loop.excitation is None  # the fault ended it: a reset and a start track the reference
-    events = [loop.events.get_nowait().text for _ in range(loop.events.qsize())]
+    events = [event.text for event in loop.events.take()[0]]
     assert "experiment steps ended by the fault" in events
     system.hal.faults.encoder_offset_rad = 0.0
     loop.inbox.put(Reset())

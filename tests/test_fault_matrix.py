@@ -299,10 +299,7 @@ def enter(t: Target, state: str) -> None:
 
 
 def drain(loop: ControlLoop) -> list[LoopEvent]:
-    events = []
-    while not loop.events.empty():
-        events.append(loop.events.get_nowait())
-    return events
+    return loop.events.take()[0]
 
 
 def drive(t: Target, kind: Kind, on: On, cycles: int) -> None:

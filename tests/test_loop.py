@@ -116,3 +116,38 @@ def test_a_new_reference_starts_from_its_own_time_zero():
     r = loop.telemetry.since(loop.telemetry.seq - 100)["r_rad"]
     assert r[0] == 0.0 and r[-1] == -0.1
     assert np.count_nonzero(r == 0.0) == 50
+
+
+def test_the_loops_events_are_bounded_keep_the_first_and_the_daemon_says_how_many_it_dropped(caplog):
+    """A main thread that stops taking the loop's events (its stdout blocked, say) costs at most
+    the queue's capacity: a flood of gain sets after a fault leaves the fault's line, and the
+    daemon's drain logs the count of the rest."""
+    import logging
+
+    from ufmd.daemon import _drain_events
+    from ufmd.loop import LoopEvents
+    from ufmd.pid import PidGains
+
+    system = sim_system()
+    loop = system.loop
+    loop.events = LoopEvents(capacity=8)
+    loop.inbox.put(SetGains(PidGains(1.0, 0.0, 0.0)))
+    loop.apply_inbox()
+    loop._fault("test: hub angle stuck")
+    for k in range(20):
+        loop.inbox.put(SetGains(PidGains(1.0 + k, 0.0, 0.0)))
+    loop.apply_inbox()
+    assert loop.events.dropped == 22 - 8
+    with caplog.at_level(logging.INFO, logger="ufmd"):
+        _drain_events(loop)
+    lines = [r.getMessage() for r in caplog.records]
+    assert any("fault: test: hub angle stuck" in line for line in lines)
+    assert sum("command: gains" in line for line in lines) == 7
+    assert any(r.levelno == logging.WARNING and r.getMessage().startswith("14 loop event(s) not logged")
+               for r in caplog.records)
+    caplog.clear()
+    loop.inbox.put(SetGains(PidGains(2.0, 0.0, 0.0)))
+    loop.apply_inbox()
+    with caplog.at_level(logging.INFO, logger="ufmd"):
+        _drain_events(loop)
+    assert [r.getMessage() for r in caplog.records] == [f"cycle {loop.cycle_index}: command: gains PidGains(kp=2.0, ki=0.0, kd=0.0)"]

@@ -533,10 +533,13 @@ def _notify_status(loop: ControlLoop, report: RtReport) -> str:
 
 
 def _drain_events(loop: ControlLoop) -> None:
-    while not loop.events.empty():
-        event = loop.events.get_nowait()
+    events, dropped = loop.events.take()
+    for event in events:
         level = logging.ERROR if event.kind == "fault" else logging.INFO
         log.log(level, "cycle %d: %s: %s", event.cycle, event.kind, event.text)
+    if dropped:
+        log.warning("%d loop event(s) not logged: the main thread fell behind and the queue of %d was full "
+                    "(status, telemetry and the audit have what they said)", dropped, loop.events.capacity)
 
 
 def _status_line(loop: ControlLoop, window: int, width: int | None) -> str:

@@ -27,11 +27,11 @@ is a restart of the daemon, an operator's act, after which it comes up IDLE.
 
 from __future__ import annotations
 
+import collections
 import ctypes
 import ctypes.util
 import math
 import os
-import queue
 import time
 from dataclasses import dataclass
 from typing import Callable, Literal
@@ -164,6 +164,38 @@ class LoopEvent:
     text: str
 
 
+#: Events the loop keeps for the main thread to log: minutes of commands at any rate the bus
+#: passes, and no more memory than that if the main thread stops taking them.
+EVENT_CAPACITY = 4096
+
+
+class LoopEvents:
+    """The loop's events, put on the control thread and taken on the main thread. Bounded: when
+    the main thread falls behind (its stdout blocked, say), the events beyond `capacity` are
+    counted in `dropped`, not kept; the first ones, a fault's among them, stay."""
+
+    def __init__(self, capacity: int = EVENT_CAPACITY) -> None:
+        self.capacity = capacity
+        self.dropped = 0
+        self._dropped_told = 0
+        self._events: collections.deque[LoopEvent] = collections.deque()
+
+    def put(self, event: LoopEvent) -> None:
+        if len(self._events) < self.capacity:
+            self._events.append(event)
+        else:
+            self.dropped += 1
+
+    def take(self) -> tuple[list[LoopEvent], int]:
+        """Every event put so far, oldest first, and how many were dropped since the last take
+        (the only consumer: the deque only grows under it)."""
+        taken = []
+        while self._events:
+            taken.append(self._events.popleft())
+        dropped, self._dropped_told = self.dropped - self._dropped_told, self.dropped
+        return taken, dropped
+
+
 # -- the loop ----------------------------------------------------------------------------------
 
 #: Called on the control thread after every change of state (a fault, a command): new state,
@@ -200,7 +232,7 @@ class ControlLoop:
         self.stats = stats
         self.inbox = inbox
         self.overrun_policy = overrun_policy
-        self.events: queue.SimpleQueue[LoopEvent] = queue.SimpleQueue()
+        self.events = LoopEvents()
         self.cycle_index = 0  # the grid index of the current or next cycle
         self._run_start_cycle = 0
         self.last_u = hal.info.safe_volts

@@ -177,8 +177,7 @@ class VirtualSoak:
 
     def check(self) -> None:
         self.bus.poll()
-        while not self.loop.events.empty():  # what the daemon's main thread would log
-            self.loop.events.get_nowait()
+        self.loop.events.take()  # what the daemon's main thread would log
         check_ring(self.loop, self.bus.checker)
         self.bus.checker.check_active_gains(self.loop.pid.gains, self.bus.accepted_gains, self.loop.gains_revision)
         self.memory.sample(self.loop.timebase.now_s)
