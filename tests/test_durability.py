@@ -176,6 +176,21 @@ def test_at_the_end_a_gain_set_being_saved_is_said_in_doubt_never_not_applied(tm
         assert store.load_gains(rig.system.config.gain_bounds).gains == NEW
 
 
+def test_a_gain_save_interns_no_string(tmp_path, monkeypatch):
+    """pathlib interns every name it parses. A temporary's name parsed and dropped at each save
+    made the interpreter's table of interned strings take a new entry per accepted gain set,
+    until, about 20,000 sets into a soak, the table grew by 1.9 MiB at once."""
+    store = StateStore(tmp_path)
+    store.save_gains(OLD, "first")
+    real_intern = sys.intern
+    interned: list[str] = []
+    monkeypatch.setattr(sys, "intern", lambda text: interned.append(text) or real_intern(text))
+    for k in range(5):
+        store.save_gains(PidGains(2.0 + k, 0.5, 1.0), "soak")
+    assert interned == []
+    assert store.load_gains(GainBounds()).gains == PidGains(6.0, 0.5, 1.0)
+
+
 def test_a_gain_set_a_full_disk_cannot_keep_is_refused_with_the_reason_and_changes_nothing(tmp_path, monkeypatch):
     store = StateStore(tmp_path)
     store.save_gains(OLD, "before")
