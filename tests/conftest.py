@@ -1,15 +1,11 @@
-"""Shared fixtures. HAL implementations register themselves in `hal_factories` so that the
-contract suite (tests/test_hal_contract.py) runs over every one of them."""
+"""The suite's shared set-up (the paper's model warnings are filtered in pytest.ini). HAL
+implementations register themselves in `hal_factories` so that the contract suite
+(tests/test_hal_contract.py) runs over every one of them."""
 
 from __future__ import annotations
 
 import signal
-import warnings
 from pathlib import Path
-
-import pytest
-
-from ufmd.arx import ModelWarning
 
 # A suite started in the background of a non-interactive shell (`make test &`) inherits SIGINT
 # ignored, and so would every process it starts, which the tests of Ctrl-C need to receive it.
@@ -18,14 +14,6 @@ if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
 
 #: Measured data the tests use, with its provenance and licence (tests/data/README.md).
 TEST_DATA = Path(__file__).resolve().parent / "data"
-
-
-@pytest.fixture(autouse=True)
-def _quiet_model_warnings():
-    """The paper's model always warns (its stability hangs on rounding); tests that care catch it."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ModelWarning)
-        yield
 
 
 def pytest_terminal_summary(terminalreporter):
