@@ -55,7 +55,7 @@ def misses_of_the_difference_equation(model: ArxModel, u: np.ndarray, y: np.ndar
     return units
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(
     st.lists(st.floats(-1.2, 1.2), min_size=1, max_size=10),
     st.lists(st.floats(-2, 2), min_size=1, max_size=10),
